@@ -1,0 +1,1 @@
+"""pounce's services. Each talks to the others over Zenoh only (DESIGN.md, who may import whom)."""

@@ -1,0 +1,1 @@
+"""actor-pool workers: batched MJX rollouts, trajectories out."""

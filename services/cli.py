@@ -1,0 +1,111 @@
+"""The `pounce` console script.
+
+Parses the command line and hands each subcommand to the code that runs it, importing that code
+only then: `pounce --help` and the light subcommands never load JAX.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+def _sim_info(args) -> int:
+    from sim import make_env, observations
+    from sim.scene import ROLES
+
+    env = make_env(args.terrain, obs=args.obs, num_envs=1)
+    m = env.mj_model
+    facts = {
+        "terrain": args.terrain,
+        "obs": args.obs,
+        "physics_dt_s": float(m.opt.timestep),
+        "policy_dt_s": env.ctrl_dt_s,
+        "nq": int(m.nq),
+        "nv": int(m.nv),
+        "actuators_per_robot": len(env.ids.predator.actuators),
+        "robot_mass_kg": {r: float(m.body_subtreemass[env.ids.robot(r).trunk_body]) for r in ROLES},
+        "obs_size": env.obs_size,
+        "action_size": env.action_size,
+    }
+    if args.json:
+        print(json.dumps(facts, indent=1))
+    else:
+        for k, v in facts.items():
+            print(f"{k:20s} {v}")
+        print()
+        print(observations.describe(env.config.observation, args.obs))
+    return 0
+
+
+def _sim_rollout(args) -> int:
+    import jax
+    import jax.numpy as jnp
+
+    from sim import Outcome, make_env
+
+    env = make_env(args.terrain, obs=args.obs, num_envs=args.num_envs)
+    key = jax.random.PRNGKey(args.seed)
+    state = env.reset(key)
+    counts = {o.name: 0 for o in Outcome if o != Outcome.NONE}
+    shape = (args.num_envs, env.action_size)
+    start = time.perf_counter()
+    for t in range(args.steps):
+        key, k1, k2 = jax.random.split(key, 3)
+        actions = {
+            "predator": args.action_std * jax.random.normal(k1, shape),
+            "prey": args.action_std * jax.random.normal(k2, shape),
+        }
+        state = env.step(state, actions)
+        ended = jnp.asarray(state.outcome)[jnp.asarray(state.done) > 0]
+        for code in ended.tolist():
+            counts[Outcome(code).name] += 1
+        if (t + 1) % max(1, args.steps // 20) == 0 or t + 1 == args.steps:
+            elapsed = time.perf_counter() - start
+            print(
+                f"\rstep {t + 1}/{args.steps}  {(t + 1) * args.num_envs / elapsed:8.0f} env-steps/s  "
+                + "  ".join(f"{k}={v}" for k, v in counts.items()),
+                end="", file=sys.stderr, flush=True,
+            )
+    print(file=sys.stderr)
+    print(json.dumps({"steps": args.steps, "num_envs": args.num_envs, "outcomes": counts}))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pounce", description="predator-prey self-play for two Go2s")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("sim", help="the game itself: model facts, quick rollouts")
+    sim_sub = sim.add_subparsers(dest="sim_command", required=True)
+    for name, fn, doc in (
+        ("info", _sim_info, "model facts and the observation layout"),
+        ("rollout", _sim_rollout, "a random-action rollout with outcome counts (a smoke test)"),
+    ):
+        p = sim_sub.add_parser(name, help=doc)
+        p.add_argument("--terrain", default="flat")
+        p.add_argument("--obs", default="privileged")
+        p.set_defaults(handler=fn)
+        if name == "info":
+            p.add_argument("--json", action="store_true")
+        else:
+            p.add_argument("--num-envs", type=int, default=16)
+            p.add_argument("--steps", type=int, default=200)
+            p.add_argument("--seed", type=int, default=0)
+            p.add_argument("--action-std", type=float, default=0.5)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except ValueError as err:  # bad input: a clear message, not a traceback
+        print(f"pounce: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""shared service plumbing: Zenoh session, wire codec, keys, config, league_db client."""

@@ -1,0 +1,1 @@
+"""Rerun dashboard and replay (the only code that imports rerun)."""

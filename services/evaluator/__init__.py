@@ -1,0 +1,1 @@
+"""evaluator: the cross-checkpoint matrix, ratings, matchmaking."""

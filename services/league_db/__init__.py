@@ -1,0 +1,1 @@
+"""league_db: the durable league store."""

@@ -1,0 +1,1 @@
+"""PPO learner, one process per role."""

@@ -1,0 +1,491 @@
+"""The batched two-Go2 predator-prey env on MJX (paper §3.2-3.5, §4, Appendices A-B).
+
+Functional and brax-like: `reset(key, spawn=None) -> State` and `step(State, actions) -> State`
+are pure, jitted and batched over `num_envs`; the per-env logic is written for one env and
+vmapped. Physics runs at 200 Hz with 4 substeps per 50 Hz policy step; each robot's 12-d action
+in [-1, 1] becomes PD joint targets `default_pose + action_scale * a`, clipped to the joint
+ranges.
+
+Finished envs are reset inside `step`: the returned state already holds the new episode's
+physics and observations, while `done`, `outcome`, `reward` and `info["final_critic_obs"]`
+describe the step that ended the old one (what GAE needs to bootstrap a timeout).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sim import geometry, observations, rewards
+from sim.mjx_import import mjx
+from sim.mjx_import import support as mjx_support
+from sim.outcome import PRIORITY, TERMINATED, TRUNCATED, Outcome
+from sim.scene import (
+    DEFAULT_JOINT_POS,
+    NUM_JOINTS,
+    ROLES,
+    SPAWN_HEIGHT_M,
+    ArenaConfig,
+    RobotIds,
+    build_model,
+    home_qpos,
+)
+from sim.terrain import TERRAINS
+
+ROLE_ONE_HOT = {"predator": (1.0, 0.0), "prey": (0.0, 1.0)}
+OPPONENT = {"predator": "prey", "prey": "predator"}
+GRAVITY_WORLD = jnp.array([0.0, 0.0, -1.0])
+FOOT_CONTACT_N = 1.0  # a foot "touches" above this normal force (critic's foot_contact slot)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    terrain: str = "flat"
+    obs: str = "privileged"
+    arena: ArenaConfig = ArenaConfig()
+    substeps: int = 4
+    """Physics steps per policy step: 200 Hz physics, 50 Hz policy (Appendix A)."""
+    episode_steps: int = 1000
+    """T_max: TIMEOUT after this many policy steps (20 s)."""
+    capture_radius_m: float = 0.55
+    """CAUGHT when the planar base-to-base distance drops below this (§3.2)."""
+    action_scale_rad: float = 0.25
+    """Joint target = standing pose + action_scale_rad * action."""
+    spawn_min_separation_m: float = 2.0
+    spawn_wall_margin_m: float = 1.0
+    """Spawns keep this far from the walls."""
+    fall_gravity_xy: float = 0.7
+    """eq. 16 threshold on |g_x| and |g_y| of the body-frame gravity (about 44 deg of tilt)."""
+    fall_min_height_m: float = 0.12
+    """A trunk this low above the ground has collapsed: FELL too (the trunk box is 0.057 m
+    half-height, the standing trunk is at 0.26 m)."""
+    observation: observations.ObservationConfig = observations.ObservationConfig()
+    reward: rewards.RewardConfig = rewards.RewardConfig()
+
+
+class RobotState(NamedTuple):
+    """One robot's kinematic state read from qpos / qvel (one env)."""
+
+    pos: jax.Array  # [3] world
+    quat: jax.Array  # [4] (w, x, y, z)
+    yaw: jax.Array  # ()
+    lin_vel_world: jax.Array  # [3]
+    lin_vel_body: jax.Array  # [3]
+    ang_vel_body: jax.Array  # [3]
+    gravity_body: jax.Array  # [3]
+    joint_pos: jax.Array  # [12] absolute
+    joint_vel: jax.Array  # [12]
+
+    def proprio(self):
+        """eq. 2 (33): v, omega, g, q - q_default, qdot."""
+        return jnp.concatenate(
+            [self.lin_vel_body, self.ang_vel_body, self.gravity_body,
+             self.joint_pos - DEFAULT_JOINT_POS, self.joint_vel]
+        )
+
+
+@flax.struct.dataclass
+class State:
+    """Batched env state; every array has a leading [num_envs] axis."""
+
+    data: mjx.Data
+    obs: dict[str, dict[str, jax.Array]]  # role -> {"actor": [B, n_actor], "critic": [B, n_critic]}
+    reward: dict[str, dict[str, jax.Array]]  # role -> {"shaping"|"sparse"|"regularization": [B]}
+    done: jax.Array  # [B] float32, 1 where an episode ended at this step
+    outcome: jax.Array  # [B] int32 Outcome code of the episode that ended (NONE otherwise)
+    metrics: dict[str, jax.Array]  # name -> [B]
+    info: dict[str, Any]
+
+
+def _robot_state(qpos, qvel, r: RobotIds) -> RobotState:
+    quat = qpos[r.root_qpos + 3 : r.root_qpos + 7]
+    rot = geometry.quat_to_mat(quat)
+    lin_vel_world = qvel[r.root_qvel : r.root_qvel + 3]
+    return RobotState(
+        pos=qpos[r.root_qpos : r.root_qpos + 3],
+        quat=quat,
+        yaw=geometry.yaw_of_quat(quat),
+        lin_vel_world=lin_vel_world,
+        lin_vel_body=rot.T @ lin_vel_world,
+        # A free joint's angular qvel is already in the body frame.
+        ang_vel_body=qvel[r.root_qvel + 3 : r.root_qvel + 6],
+        gravity_body=rot.T @ GRAVITY_WORLD,
+        joint_pos=qpos[r.joint_qpos],
+        joint_vel=qvel[r.joint_qvel],
+    )
+
+
+def planar_distance(a: RobotState, b: RobotState):
+    return jnp.linalg.norm(a.pos[:2] - b.pos[:2])
+
+
+class PredatorPreyEnv:
+    """Two Go2s, predator and prey, `num_envs` at a time. Build with `sim.make_env`."""
+
+    def __init__(self, config: EnvConfig, num_envs: int):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if config.terrain not in TERRAINS:
+            raise ValueError(f"unknown terrain {config.terrain!r}; known: {sorted(TERRAINS)}")
+        self.config = config
+        self.num_envs = num_envs
+        self.terrain = TERRAINS[config.terrain](config.arena)
+        self.mj_model, self.ids = build_model(config.arena)
+        self.model = mjx.put_model(self.mj_model)
+        self.ctrl_dt_s = float(self.mj_model.opt.timestep) * config.substeps
+        self.actor_slots = observations.variant_slots(config.observation, config.obs)
+        self.critic_slots = observations.critic_slots(config.observation)
+        self.obs_size = {
+            "actor": observations.width(self.actor_slots),
+            "critic": observations.width(self.critic_slots),
+        }
+        self.action_size = NUM_JOINTS
+        self._qpos_home = jnp.asarray(home_qpos(self.mj_model, self.ids), dtype=jnp.float32)
+        self._data_template = mjx.make_data(self.model)
+        self._joint_low = jnp.asarray(self.ids.joint_range[:, 0])
+        self._joint_high = jnp.asarray(self.ids.joint_range[:, 1])
+        self._contact_dims = sorted(set(np.asarray(self._data_template._impl.contact.dim).tolist()))
+        angles = np.arange(config.observation.wall_rays) * 2 * np.pi / config.observation.wall_rays
+        self._wall_ray_dirs = jnp.asarray(np.stack([np.cos(angles), np.sin(angles)], -1), jnp.float32)
+        gx, gy = np.meshgrid(
+            config.observation.height_scan_x_m, config.observation.height_scan_y_m, indexing="ij"
+        )
+        self._scan_points = jnp.asarray(np.stack([gx.ravel(), gy.ravel()], -1), jnp.float32)
+        self.reset = jax.jit(self._reset)
+        self.step = jax.jit(self._step)
+
+    # --- spawning -------------------------------------------------------------------------
+
+    def _sample_spawn(self, key):
+        """Random (x, y, yaw) per role inside the arena, at least spawn_min_separation_m apart."""
+        cfg = self.config
+        bound = self.terrain.half_size_m - cfg.spawn_wall_margin_m
+        k_pred, k_prey, k_yaw = jax.random.split(key, 3)
+        pred_xy = jax.random.uniform(k_pred, (2,), minval=-bound, maxval=bound)
+        # Rejection sampling with a fixed candidate count (jit needs static shapes); with a 10 m
+        # arena all 16 candidates fail with probability < 1e-11, and then the fallback below is
+        # exactly min-separation away from the predator, towards the arena centre (in bounds).
+        candidates = jax.random.uniform(k_prey, (16, 2), minval=-bound, maxval=bound)
+        far_enough = jnp.linalg.norm(candidates - pred_xy, axis=-1) >= cfg.spawn_min_separation_m
+        norm = jnp.linalg.norm(pred_xy)
+        to_centre = jnp.where(norm > 1e-3, -pred_xy / jnp.maximum(norm, 1e-3), jnp.array([1.0, 0.0]))
+        fallback = pred_xy + cfg.spawn_min_separation_m * to_centre
+        prey_xy = jnp.where(jnp.any(far_enough), candidates[jnp.argmax(far_enough)], fallback)
+        yaw = jax.random.uniform(k_yaw, (2,), minval=-jnp.pi, maxval=jnp.pi)
+        return {
+            "predator": jnp.concatenate([pred_xy, yaw[:1]]),
+            "prey": jnp.concatenate([prey_xy, yaw[1:]]),
+        }
+
+    def _spawn_qpos(self, spawn):
+        qpos = self._qpos_home
+        for role in ROLES:
+            r = self.ids.robot(role)
+            x, y, yaw = spawn[role][0], spawn[role][1], spawn[role][2]
+            z = SPAWN_HEIGHT_M + self.terrain.height(jnp.stack([x, y]))
+            root = jnp.concatenate([jnp.stack([x, y, z]), geometry.quat_from_yaw(yaw)])
+            qpos = qpos.at[r.root_qpos : r.root_qpos + 7].set(root)
+        return qpos
+
+    # --- observations ---------------------------------------------------------------------
+
+    def _features(self, role, me: RobotState, opp: RobotState, history, step, foot_normal):
+        """Every slot of the observation table for one role, one env."""
+        cfg = self.config
+        ocfg = cfg.observation
+        base_xy = me.pos[:2]
+        ground = self.terrain.height(base_xy)
+        ray_dirs_world = geometry.yaw_frame_to_world(self._wall_ray_dirs, me.yaw)
+        wall = self.terrain.wall_distance(base_xy, ray_dirs_world, ocfg.wall_ray_range_m)
+        scan_world = base_xy + geometry.yaw_frame_to_world(self._scan_points, me.yaw)
+        return {
+            "base_lin_vel": me.lin_vel_body,
+            "base_ang_vel": me.ang_vel_body,
+            "projected_gravity": me.gravity_body,
+            "joint_pos": me.joint_pos - DEFAULT_JOINT_POS,
+            "joint_vel": me.joint_vel,
+            "role": jnp.asarray(ROLE_ONE_HOT[role]),
+            "time_to_go": jnp.reshape((cfg.episode_steps - step) / cfg.episode_steps, (1,)),
+            "proprio_history": history.reshape(-1),
+            "opponent_rel_pos": geometry.world_to_yaw_frame(opp.pos - me.pos, me.yaw),
+            "opponent_rel_vel": geometry.world_to_yaw_frame(opp.lin_vel_world - me.lin_vel_world, me.yaw),
+            "heading": jnp.stack([jnp.cos(me.yaw), jnp.sin(me.yaw)]),
+            "wall_distance": wall / ocfg.wall_ray_range_m,
+            "height_scan": self.terrain.height(scan_world) - ground,
+            "base_height": jnp.reshape(me.pos[2] - ground, (1,)),
+            "foot_contact": (foot_normal > FOOT_CONTACT_N).astype(jnp.float32),
+        }
+
+    def _observe(self, robots, histories, step, foot_normal):
+        obs = {}
+        for role in ROLES:
+            f = self._features(
+                role, robots[role], robots[OPPONENT[role]], histories[role], step, foot_normal[role]
+            )
+            obs[role] = {
+                "actor": jnp.concatenate([f[s.name] for s in self.actor_slots]),
+                "critic": jnp.concatenate([f[s.name] for s in self.critic_slots]),
+            }
+        return obs
+
+    # --- contacts -------------------------------------------------------------------------
+
+    def _geom_contact_forces(self, data):
+        """Per-geom summed contact normal and tangential force [N] -> ([ngeom], [ngeom])."""
+        ngeom = self.mj_model.ngeom
+        normal = jnp.zeros(ngeom)
+        tangential = jnp.zeros(ngeom)
+        contact = data._impl.contact
+        for dim in self._contact_dims:
+            force, idx = mjx_support.contact_force_dim(self.model, data, dim)
+            geom = contact.geom[idx]
+            active = contact.dist[idx] <= contact.includemargin[idx]
+            fn = jnp.where(active, force[:, 0], 0.0)
+            ft = jnp.where(active, jnp.linalg.norm(force[:, 1:3], axis=-1), 0.0)
+            for side in (0, 1):
+                normal = normal.at[geom[:, side]].add(fn)
+                tangential = tangential.at[geom[:, side]].add(ft)
+        return normal, tangential
+
+    # --- reset ----------------------------------------------------------------------------
+
+    def _episode_start(self, key, spawn):
+        """qpos, robots, histories and obs of a fresh episode in one env."""
+        qpos = self._spawn_qpos(spawn)
+        qvel = jnp.zeros(self.mj_model.nv)
+        robots = {role: _robot_state(qpos, qvel, self.ids.robot(role)) for role in ROLES}
+        histories = {
+            role: jnp.tile(robots[role].proprio()[None], (self.config.observation.history_len, 1))
+            for role in ROLES
+        }
+        return qpos, qvel, robots, histories
+
+    def _reset_one(self, key, spawn):
+        key, spawn_key = jax.random.split(key)
+        if spawn is None:
+            spawn = self._sample_spawn(spawn_key)
+        qpos, qvel, robots, histories = self._episode_start(key, spawn)
+        data = self._data_template.replace(qpos=qpos, qvel=qvel, ctrl=self._home_ctrl())
+        data = mjx.kinematics(self.model, data)
+        step = jnp.zeros((), jnp.int32)
+        no_contact = {role: jnp.zeros(4) for role in ROLES}
+        obs = self._observe(robots, histories, step, no_contact)
+        zeros12 = jnp.zeros(NUM_JOINTS)
+        info = {
+            "rng": key,
+            "step": step,
+            "prev_action": {role: zeros12 for role in ROLES},
+            "prev_torque": {role: zeros12 for role in ROLES},
+            "prev_joint_vel": {role: zeros12 for role in ROLES},
+            "history": histories,
+            "prev_distance": planar_distance(robots["predator"], robots["prey"]),
+            "terminated": jnp.zeros(()),
+            "truncated": jnp.zeros(()),
+            "final_critic_obs": {role: obs[role]["critic"] for role in ROLES},
+            "episode_length": jnp.zeros((), jnp.int32),
+        }
+        reward = {role: {g: jnp.zeros(()) for g in ("shaping", "sparse", "regularization")} for role in ROLES}
+        metrics = self._zero_metrics()
+        return State(data, obs, reward, jnp.zeros(()), jnp.zeros((), jnp.int32), metrics, info)
+
+    def _home_ctrl(self):
+        ctrl = jnp.zeros(self.mj_model.nu)
+        for role in ROLES:
+            ctrl = ctrl.at[self.ids.robot(role).actuators].set(DEFAULT_JOINT_POS)
+        return ctrl
+
+    def _zero_metrics(self):
+        shapes = jax.eval_shape(self._metrics_shape_probe)
+        return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+    def _metrics_shape_probe(self):
+        x = rewards.RewardInputs(
+            *([jnp.zeros(3)] * 3), *([jnp.zeros(12)] * 7), jnp.zeros(5), jnp.zeros(4), jnp.zeros(4),
+            jnp.zeros(()), *([jnp.zeros((), bool)] * 4), jnp.zeros(()), self.ctrl_dt_s,
+        )
+        metrics = {}
+        for role in ROLES:
+            metrics.update(rewards.role_rewards(role, x, self.config.reward)[1])
+        metrics.update(self._step_metrics_template())
+        return metrics
+
+    def _step_metrics_template(self):
+        z = jnp.zeros(())
+        return {
+            "distance_m": z,
+            "planar_speed/predator": z,
+            "planar_speed/prey": z,
+            "episode_length": jnp.zeros((), jnp.int32),
+        }
+
+    def _reset(self, key, spawn=None):
+        """Batched reset: one PRNG key -> State with num_envs fresh episodes.
+
+        spawn optionally fixes {"predator": (x, y, yaw), "prey": (x, y, yaw)}, each of shape
+        [3] (all envs) or [num_envs, 3].
+        """
+        keys = jax.random.split(key, self.num_envs)
+        if spawn is None:
+            return jax.vmap(lambda k: self._reset_one(k, None))(keys)
+        spawn = {
+            role: jnp.broadcast_to(jnp.asarray(spawn[role], jnp.float32), (self.num_envs, 3))
+            for role in ROLES
+        }
+        return jax.vmap(self._reset_one)(keys, spawn)
+
+    # --- step -----------------------------------------------------------------------------
+
+    def _fell(self, robot: RobotState):
+        """eq. 16 (|g_x| or |g_y| past the threshold), plus two cases eq. 16 cannot see: an
+        upside-down trunk (g_z > 0, where g_x = g_y = 0) and a collapsed one (too low)."""
+        g = robot.gravity_body
+        tilted = (jnp.abs(g[0]) > self.config.fall_gravity_xy) | (jnp.abs(g[1]) > self.config.fall_gravity_xy)
+        inverted = g[2] > 0.0
+        low = robot.pos[2] - self.terrain.height(robot.pos[:2]) < self.config.fall_min_height_m
+        return tilted | inverted | low
+
+    def _step_one(self, state: State, actions):
+        cfg = self.config
+        info = state.info
+        ctrl = state.data.ctrl
+        clipped_actions = {}
+        for role in ROLES:
+            a = jnp.clip(actions[role], -1.0, 1.0)
+            clipped_actions[role] = a
+            target = jnp.clip(DEFAULT_JOINT_POS + cfg.action_scale_rad * a, self._joint_low, self._joint_high)
+            ctrl = ctrl.at[self.ids.robot(role).actuators].set(target)
+        data = state.data.replace(ctrl=ctrl)
+
+        def substep(d, _):
+            return mjx.step(self.model, d), None
+
+        data, _ = jax.lax.scan(substep, data, None, length=cfg.substeps)
+
+        robots = {role: _robot_state(data.qpos, data.qvel, self.ids.robot(role)) for role in ROLES}
+        step = info["step"] + 1
+        distance = planar_distance(robots["predator"], robots["prey"])
+        gap_rate = (distance - info["prev_distance"]) / self.ctrl_dt_s
+
+        # --- outcome ---
+        events = {
+            Outcome.CAUGHT: distance < cfg.capture_radius_m,
+            Outcome.SAFE_ZONE: self.terrain.in_safe_zone(robots["prey"].pos[:2]),
+            Outcome.PRED_FELL: self._fell(robots["predator"]),
+            Outcome.PREY_FELL: self._fell(robots["prey"]),
+            Outcome.TIMEOUT: step >= cfg.episode_steps,
+        }
+        outcome = jnp.asarray(Outcome.NONE, jnp.int32)
+        for code in reversed(PRIORITY):  # the first in PRIORITY is written last and wins
+            outcome = jnp.where(events[code], jnp.int32(code), outcome)
+        terminated = jnp.isin(outcome, jnp.array([int(o) for o in TERMINATED]))
+        truncated = jnp.isin(outcome, jnp.array([int(o) for o in TRUNCATED]))
+        done = terminated | truncated
+
+        # --- rewards ---
+        normal, tangential = self._geom_contact_forces(data)
+        foot_normal = {}
+        reward, metrics = {}, {}
+        time_to_go = (cfg.episode_steps - info["step"]) / cfg.episode_steps
+        for role in ROLES:
+            r = self.ids.robot(role)
+            me = robots[role]
+            foot_normal[role] = normal[r.foot_geoms]
+            torque = data.actuator_force[r.actuators]
+            x = rewards.RewardInputs(
+                lin_vel_body=me.lin_vel_body,
+                ang_vel_body=me.ang_vel_body,
+                gravity_body=me.gravity_body,
+                joint_pos=me.joint_pos,
+                joint_vel=me.joint_vel,
+                prev_joint_vel=info["prev_joint_vel"][role],
+                action=clipped_actions[role],
+                prev_action=info["prev_action"][role],
+                torque=torque,
+                prev_torque=info["prev_torque"][role],
+                penalized_contact_force=normal[jnp.concatenate([jnp.array([r.trunk_geom]), r.calf_geoms])],
+                foot_force_normal=foot_normal[role],
+                foot_force_tangential=tangential[r.foot_geoms],
+                gap_rate=gap_rate,
+                caught=outcome == Outcome.CAUGHT,
+                safe_zone=outcome == Outcome.SAFE_ZONE,
+                timeout=outcome == Outcome.TIMEOUT,
+                fell=events[Outcome.PRED_FELL if role == "predator" else Outcome.PREY_FELL],
+                time_to_go=time_to_go,
+                ctrl_dt_s=self.ctrl_dt_s,
+            )
+            reward[role], role_metrics = rewards.role_rewards(role, x, cfg.reward)
+            metrics.update(role_metrics)
+            metrics[f"planar_speed/{role}"] = jnp.linalg.norm(me.lin_vel_world[:2])
+
+        # --- observations of the state this step reached (kept for bootstrapping) ---
+        histories = {
+            role: jnp.concatenate([info["history"][role][1:], robots[role].proprio()[None]])
+            for role in ROLES
+        }
+        obs = self._observe(robots, histories, step, foot_normal)
+
+        # --- auto-reset of finished envs ---
+        rng, spawn_key, reset_key = jax.random.split(info["rng"], 3)
+        spawn = self._sample_spawn(spawn_key)
+        qpos0, qvel0, robots0, histories0 = self._episode_start(reset_key, spawn)
+        no_contact = {role: jnp.zeros(4) for role in ROLES}
+        obs0 = self._observe(robots0, histories0, jnp.zeros((), jnp.int32), no_contact)
+
+        def pick(fresh, current):
+            return jax.tree_util.tree_map(lambda f, c: jnp.where(done, f, c), fresh, current)
+
+        data = data.replace(
+            qpos=pick(qpos0, data.qpos),
+            qvel=pick(qvel0, data.qvel),
+            ctrl=pick(self._home_ctrl(), data.ctrl),
+            qacc_warmstart=pick(jnp.zeros_like(data.qacc_warmstart), data.qacc_warmstart),
+            time=pick(jnp.zeros_like(data.time), data.time),
+        )
+        zeros12 = jnp.zeros(NUM_JOINTS)
+        new_info = {
+            "rng": rng,
+            "step": jnp.where(done, 0, step).astype(jnp.int32),
+            "prev_action": {role: pick(zeros12, clipped_actions[role]) for role in ROLES},
+            "prev_torque": {
+                role: pick(zeros12, data.actuator_force[self.ids.robot(role).actuators]) for role in ROLES
+            },
+            "prev_joint_vel": {role: pick(zeros12, robots[role].joint_vel) for role in ROLES},
+            "history": pick(histories0, histories),
+            "prev_distance": pick(planar_distance(robots0["predator"], robots0["prey"]), distance),
+            "terminated": terminated.astype(jnp.float32),
+            "truncated": truncated.astype(jnp.float32),
+            "final_critic_obs": {role: obs[role]["critic"] for role in ROLES},
+            "episode_length": step,
+        }
+        metrics["distance_m"] = distance
+        metrics["episode_length"] = step
+        return State(
+            data=data,
+            obs=pick(obs0, obs),
+            reward=reward,
+            done=done.astype(jnp.float32),
+            outcome=outcome,
+            metrics=metrics,
+            info=new_info,
+        )
+
+    def _step(self, state: State, actions):
+        """Batched step. actions: {"predator": [B, 12], "prey": [B, 12]} in [-1, 1]."""
+        for role in ROLES:
+            shape = jnp.shape(actions[role])
+            if shape != (self.num_envs, NUM_JOINTS):
+                raise ValueError(
+                    f"actions[{role!r}] has shape {shape}, expected ({self.num_envs}, {NUM_JOINTS})"
+                )
+        return jax.vmap(self._step_one)(state, {role: actions[role] for role in ROLES})
+
+
+def make_env(terrain: str = "flat", obs: str = "privileged", num_envs: int = 1, **overrides) -> PredatorPreyEnv:
+    """`make_env("flat", obs="privileged", num_envs=B)`; other EnvConfig fields as keywords."""
+    config = EnvConfig(terrain=terrain, obs=obs, **overrides)
+    return PredatorPreyEnv(config, num_envs)

@@ -1,0 +1,225 @@
+"""Scene composition: one arena spec plus two Go2 specs attached as `pred/` and `prey/`.
+
+Composed with `mujoco.MjSpec` (DESIGN.md, sim/ contracts). The arena is a floor plane and four
+boundary wall planes facing inward; planes are the cheapest MJX collision partner and a 10 m
+square arena has nothing outside its walls, so infinite planes are exact here.
+
+Collision filtering is done with contype / conaffinity bits (a pair collides when
+`contype1 & conaffinity2 or contype2 & conaffinity1`):
+
+| geom      | contype | conaffinity | collides with                     |
+|-----------|---------|-------------|-----------------------------------|
+| floor     | FLOOR   | 0           | feet, trunks                      |
+| walls     | WALL    | 0           | calves, trunks                    |
+| feet      | 0       | FLOOR       | floor                             |
+| calves    | 0       | WALL        | walls                             |
+| trunks    | TRUNK   | FLOOR|WALL|TRUNK | floor, walls, the other trunk  |
+
+No robot geom collides with a geom of its own robot (calves and feet carry no contype, and a
+robot has one trunk geom), so self-collision is off without exclude lists. Thighs and hips are
+visual only (thigh contacts cost 1.4-1.7x throughput). Every non-foot contact is frictionless
+(condim 1): it only has to stop bodies going through walls, and a pyramidal condim-1 contact is
+one constraint row instead of four.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import pathlib
+
+import mujoco
+import numpy as np
+
+ROLES = ("predator", "prey")
+ROBOT_PREFIX = {"predator": "pred/", "prey": "prey/"}
+LEGS = ("FL", "FR", "RL", "RR")
+JOINTS_PER_LEG = ("hip", "thigh", "calf")
+NUM_JOINTS = 12
+
+GO2_XML = pathlib.Path(__file__).resolve().parent.parent / "assets" / "go2" / "go2.xml"
+
+# Collision bits.
+FLOOR_BIT = 1
+WALL_BIT = 2
+TRUNK_BIT = 8
+
+# Standing pose per leg (abduction, hip, knee) in rad, the Go2 "home" pose.
+DEFAULT_LEG_POSE = (0.0, 0.9, -1.8)
+DEFAULT_JOINT_POS = np.array(DEFAULT_LEG_POSE * 4, dtype=np.float32)
+# Trunk height at spawn: feet touch the floor at 0.287 m in the home pose (0.426 m * cos 0.9 +
+# 0.022 m foot radius); spawning 1 cm higher lets the robot settle instead of starting in
+# penetration.
+SPAWN_HEIGHT_M = 0.297
+
+
+@dataclasses.dataclass(frozen=True)
+class ArenaConfig:
+    """The flat arena."""
+
+    half_size_m: float = 5.0
+    """Half the side of the square arena: walls at x, y = +-half_size_m (10 m x 10 m)."""
+    wall_height_m: float = 0.6
+    """Rendered wall height (the wall planes are infinite for collisions)."""
+    max_contact_points: int = 8
+    """MJX keeps at most this many contacts per condim group (the deepest ones). The feet group
+    (8 foot-floor contacts) is never cut; the frictionless group (trunk / calf vs floor, walls
+    and the other trunk: 112 candidates) keeps its 8 deepest, so the solver sees 8*4 + 8 = 40
+    constraint rows instead of ~470."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotIds:
+    """Indices of one robot inside the composed model (looked up by name once)."""
+
+    trunk_body: int
+    root_qpos: int  # start of the 7 free-joint qpos (x, y, z, qw, qx, qy, qz)
+    root_qvel: int  # start of the 6 free-joint qvel (world linear, body angular)
+    joint_qpos: np.ndarray  # [12] qpos addresses of the leg joints, order LEGS x JOINTS_PER_LEG
+    joint_qvel: np.ndarray  # [12]
+    actuators: np.ndarray  # [12] actuator ids in the same order
+    trunk_geom: int
+    foot_geoms: np.ndarray  # [4]
+    calf_geoms: np.ndarray  # [4]
+    body_ids: np.ndarray  # all bodies of this robot (for mjx.ray bodyexclude)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneIds:
+    predator: RobotIds
+    prey: RobotIds
+    floor_geom: int
+    wall_geoms: np.ndarray  # [4]
+    joint_range: np.ndarray  # [12, 2] per-joint limits, identical for both robots
+
+    def robot(self, role: str) -> RobotIds:
+        return getattr(self, role)
+
+
+def _go2_spec() -> mujoco.MjSpec:
+    spec = mujoco.MjSpec.from_file(str(GO2_XML))
+    # The home key would be duplicated by attaching two robots; the env writes poses itself.
+    for key in list(spec.keys):
+        spec.delete(key)
+    for geom in spec.geoms:
+        name = geom.name
+        if name == "trunk":
+            geom.contype, geom.conaffinity = TRUNK_BIT, FLOOR_BIT | WALL_BIT | TRUNK_BIT
+        elif name.endswith("_foot"):
+            geom.contype, geom.conaffinity = 0, FLOOR_BIT
+        elif name.endswith("_calf"):
+            geom.contype, geom.conaffinity = 0, WALL_BIT
+    return spec
+
+
+def _arena_spec(arena: ArenaConfig) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
+    spec.modelname = "pounce_flat_arena"
+    # Solver settings belong to the scene; they mirror assets/go2/go2.xml.
+    go2 = mujoco.MjSpec.from_file(str(GO2_XML))
+    spec.option.timestep = go2.option.timestep
+    spec.option.iterations = go2.option.iterations
+    spec.option.ls_iterations = go2.option.ls_iterations
+    spec.option.cone = go2.option.cone
+    spec.option.impratio = go2.option.impratio
+    spec.option.disableflags = go2.option.disableflags
+    spec.add_numeric(name="max_contact_points", data=[arena.max_contact_points])
+
+    spec.add_material(name="floor", rgba=[0.55, 0.6, 0.55, 1.0])
+    spec.add_material(name="wall", rgba=[0.75, 0.72, 0.65, 1.0])
+    spec.add_material(name="predator", rgba=[0.8, 0.2, 0.15, 1.0])
+    spec.add_material(name="prey", rgba=[0.15, 0.35, 0.85, 1.0])
+
+    world = spec.worldbody
+    world.add_light(pos=[0, 0, 6], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
+    half = arena.half_size_m
+    world.add_geom(
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[half, half, 0.1],
+        material="floor", contype=FLOOR_BIT, conaffinity=0, condim=3, friction=[0.8, 0.02, 0.01],
+    )
+    h = arena.wall_height_m / 2
+    s = np.sqrt(0.5)
+    # Plane normals (local +z) point into the arena.
+    walls = {
+        "wall_east": ([half, 0, h], [s, 0, -s, 0], [h, half, 0.1]),  # normal -x
+        "wall_west": ([-half, 0, h], [s, 0, s, 0], [h, half, 0.1]),  # normal +x
+        "wall_north": ([0, half, h], [s, s, 0, 0], [half, h, 0.1]),  # normal -y
+        "wall_south": ([0, -half, h], [s, -s, 0, 0], [half, h, 0.1]),  # normal +y
+    }
+    for name, (pos, quat, size) in walls.items():
+        world.add_geom(
+            name=name, type=mujoco.mjtGeom.mjGEOM_PLANE, pos=pos, quat=quat, size=size,
+            material="wall", contype=WALL_BIT, conaffinity=0, condim=1,
+        )
+    return spec
+
+
+def build_spec(arena: ArenaConfig = ArenaConfig()) -> mujoco.MjSpec:
+    """The composed scene spec: arena + two Go2s with prefixes `pred/` and `prey/`."""
+    spec = _arena_spec(arena)
+    for role, x in (("predator", -1.0), ("prey", 1.0)):
+        frame = spec.worldbody.add_frame(pos=[x, 0.0, 0.0])
+        spec.attach(_go2_spec(), prefix=ROBOT_PREFIX[role], frame=frame)
+        spec.geom(ROBOT_PREFIX[role] + "trunk").material = role
+    return spec
+
+
+def _robot_ids(model: mujoco.MjModel, prefix: str) -> RobotIds:
+    def joint(name):
+        return model.joint(prefix + name)
+
+    names = [f"{leg}_{j}" for leg in LEGS for j in JOINTS_PER_LEG]
+    root = joint("root")
+    trunk_body = model.body(prefix + "trunk").id
+    body_ids = np.array(
+        [b for b in range(model.nbody) if model.body(b).name.startswith(prefix)], dtype=np.int32
+    )
+    return RobotIds(
+        trunk_body=trunk_body,
+        root_qpos=int(root.qposadr[0]),
+        root_qvel=int(root.dofadr[0]),
+        joint_qpos=np.array([joint(n + "_joint").qposadr[0] for n in names], dtype=np.int32),
+        joint_qvel=np.array([joint(n + "_joint").dofadr[0] for n in names], dtype=np.int32),
+        actuators=np.array([model.actuator(prefix + n).id for n in names], dtype=np.int32),
+        trunk_geom=model.geom(prefix + "trunk").id,
+        foot_geoms=np.array([model.geom(f"{prefix}{leg}_foot").id for leg in LEGS], dtype=np.int32),
+        calf_geoms=np.array([model.geom(f"{prefix}{leg}_calf").id for leg in LEGS], dtype=np.int32),
+        body_ids=body_ids,
+    )
+
+
+def scene_ids(model: mujoco.MjModel) -> SceneIds:
+    predator = _robot_ids(model, ROBOT_PREFIX["predator"])
+    prey = _robot_ids(model, ROBOT_PREFIX["prey"])
+    joint_range = np.array(
+        [model.jnt_range[model.jnt_qposadr.tolist().index(a)] for a in predator.joint_qpos],
+        dtype=np.float32,
+    )
+    return SceneIds(
+        predator=predator,
+        prey=prey,
+        floor_geom=model.geom("floor").id,
+        wall_geoms=np.array(
+            [model.geom(n).id for n in ("wall_east", "wall_west", "wall_north", "wall_south")],
+            dtype=np.int32,
+        ),
+        joint_range=joint_range,
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def build_model(arena: ArenaConfig = ArenaConfig()) -> tuple[mujoco.MjModel, SceneIds]:
+    """Compiles the scene once per arena config (cached: the MjModel is treated as read-only)."""
+    model = build_spec(arena).compile()
+    return model, scene_ids(model)
+
+
+def home_qpos(model: mujoco.MjModel, ids: SceneIds) -> np.ndarray:
+    """qpos with both robots upright in the home pose (predator at x=-1, prey at x=+1)."""
+    qpos = np.array(model.qpos0, dtype=np.float64)
+    for role, x in (("predator", -1.0), ("prey", 1.0)):
+        r = ids.robot(role)
+        qpos[r.root_qpos : r.root_qpos + 7] = [x, 0.0, SPAWN_HEIGHT_M, 1, 0, 0, 0]
+        qpos[r.joint_qpos] = DEFAULT_JOINT_POS
+    return qpos

@@ -1,0 +1,86 @@
+"""Reward terms computed by hand (paper eqs. 13-15 and the clip of Appendix B)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sim import rewards
+from sim.scene import DEFAULT_JOINT_POS
+
+
+def inputs(**kw):
+    z3, z12 = jnp.zeros(3), jnp.zeros(12)
+    base = dict(
+        lin_vel_body=z3, ang_vel_body=z3, gravity_body=jnp.array([0.0, 0.0, -1.0]),
+        joint_pos=jnp.asarray(DEFAULT_JOINT_POS), joint_vel=z12, prev_joint_vel=z12,
+        action=z12, prev_action=z12, torque=z12, prev_torque=z12,
+        penalized_contact_force=jnp.zeros(5), foot_force_normal=jnp.full(4, 37.0),
+        foot_force_tangential=jnp.zeros(4), gap_rate=jnp.zeros(()),
+        caught=jnp.array(False), safe_zone=jnp.array(False), timeout=jnp.array(False),
+        fell=jnp.array(False), time_to_go=jnp.ones(()), ctrl_dt_s=0.02,
+    )
+    base.update(kw)
+    return rewards.RewardInputs(**base)
+
+
+CFG = rewards.RewardConfig()
+
+
+def test_instinct_matches_eq_15():
+    # Predator straight ahead at 1 m/s, gap closing at 1 m/s: a = 1/(1 + 0.05), lambda = 1:
+    # r = 1 + a (e^1 - 1) = 1 + 0.95238 * 1.71828 = 2.63646.
+    x = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-1.0))
+    assert float(rewards.instinct(x, -1.0, CFG)) == pytest.approx(2.63646, abs=1e-4)
+    # The prey sees the same gap change as losing: r = 1 + a (e^-1 - 1) = 0.39800.
+    assert float(rewards.instinct(x, +1.0, CFG)) == pytest.approx(0.39800, abs=1e-4)
+
+
+def test_gap_rate_is_clipped_at_c():
+    fast = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-50.0))
+    at_c = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-CFG.gap_rate_clip_mps))
+    assert float(rewards.instinct(fast, -1.0, CFG)) == pytest.approx(float(rewards.instinct(at_c, -1.0, CFG)))
+
+
+def test_head_first_factor_is_zero_sideways_and_backwards():
+    assert float(rewards.head_first_factor(jnp.array([0.0, 1.0, 0.0]), 0.05)) == 0.0
+    assert float(rewards.head_first_factor(jnp.array([-1.0, 0.0, 0.0]), 0.05)) == 0.0
+
+
+def test_regularizers_are_penalties():
+    x = inputs(
+        lin_vel_body=jnp.array([0.0, 0.0, 0.5]), action=jnp.ones(12),
+        penalized_contact_force=jnp.array([0.0, 5.0, 0.0, 0.0, 0.0]),
+    )
+    groups, metrics = rewards.role_rewards("prey", x, rewards.RewardConfig(only_positive_rewards=False))
+    # v_z^2 * -1 = -0.25; action rate 12 * -0.01 = -0.12; one penalized contact * -10.
+    assert float(metrics["reward/prey/regularization/lin_vel_z"]) == pytest.approx(-0.25)
+    assert float(metrics["reward/prey/regularization/action_rate"]) == pytest.approx(-0.12)
+    assert float(metrics["reward/prey/regularization/collision"]) == pytest.approx(-10.0)
+    assert float(groups["regularization"]) == pytest.approx(-10.37, abs=1e-4)
+
+
+def test_non_negative_clip_acts_on_the_dense_part_only():
+    # Shaping 7 (standing still: 7 * 1), regularization -10 (a collision): clipped to -7 so the
+    # dense sum is 0; the sparse caught penalty (-10) stays.
+    x = inputs(penalized_contact_force=jnp.array([5.0, 0, 0, 0, 0]), caught=jnp.array(True))
+    groups, metrics = rewards.role_rewards("prey", x, CFG)
+    assert float(groups["shaping"]) == pytest.approx(7.0)
+    assert float(groups["regularization"]) == pytest.approx(-7.0)
+    assert float(metrics["reward/prey/clip_correction"]) == pytest.approx(3.0)
+    assert float(groups["sparse"]) == pytest.approx(-10.0)
+
+
+def test_catch_reward_is_time_discounted():
+    early = inputs(caught=jnp.array(True), time_to_go=jnp.array(0.9))
+    late = inputs(caught=jnp.array(True), time_to_go=jnp.array(0.1))
+    g_early, _ = rewards.role_rewards("predator", early, CFG)
+    g_late, _ = rewards.role_rewards("predator", late, CFG)
+    assert float(g_early["sparse"]) == pytest.approx(45.0)
+    assert float(g_late["sparse"]) == pytest.approx(5.0)
+
+
+def test_scale_override():
+    cfg = rewards.RewardConfig(scales=(("catch", 100.0),))
+    g, _ = rewards.role_rewards("predator", inputs(caught=jnp.array(True)), cfg)
+    assert float(g["sparse"]) == pytest.approx(100.0)
+    assert np.isfinite(float(g["regularization"]))

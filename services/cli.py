@@ -74,6 +74,12 @@ def _sim_rollout(args) -> int:
     return 0
 
 
+def _train_fused(args) -> int:
+    from services.learner import fused
+
+    return fused.main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pounce", description="predator-prey self-play for two Go2s")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -95,6 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--steps", type=int, default=200)
             p.add_argument("--seed", type=int, default=0)
             p.add_argument("--action-std", type=float, default=0.5)
+    fused = sub.add_parser("train-fused", help="fused single-process self-play PPO (both roles)")
+    fused.add_argument("--config", help="TOML file with [train], [env], [ppo] tables")
+    fused.add_argument("--num-envs", type=int)
+    fused.add_argument("--iterations", type=int)
+    fused.add_argument("--horizon", type=int)
+    fused.add_argument("--seed", type=int)
+    fused.add_argument("--checkpoint-every", type=int)
+    fused.add_argument("--run-dir")
+    fused.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in run_dir")
+    fused.add_argument("--no-progress", action="store_true", help="no live progress line")
+    fused.set_defaults(handler=_train_fused)
     return parser
 
 
@@ -102,7 +119,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except ValueError as err:  # bad input: a clear message, not a traceback
+    except (ValueError, RuntimeError) as err:  # bad input, bad checkpoint: a message, not a traceback
         print(f"pounce: {err}", file=sys.stderr)
         return 2
 

@@ -1,7 +1,8 @@
 """Rewards (paper §3.5 and Appendix B), as three tables, one per critic value head.
 
 Each term is a small function of one env's `RewardInputs` returning an unscaled scalar; a table
-maps name -> (function, scale) and one comprehension sums it. Every term is logged as
+maps name -> (function, scale) and one comprehension sums it. Scales are the paper's weights,
+multiplied by the policy step dt (see `RewardConfig.scale_by_dt`). Every term is logged as
 `reward/<role>/<group>/<name>` (scaled).
 
 Non-negative clipping (Appendix B, "only_positive_rewards"). The paper clips the total per-step
@@ -37,6 +38,11 @@ class RewardConfig:
     """c in eq. 13: |d_dot| is clipped at c (a Go2 runs ~2-3 m/s)."""
     head_first_eps_mps: float = 0.05
     """epsilon in eq. 14: keeps a standing robot's jitter from reading as head-first motion."""
+    scale_by_dt: bool = True
+    """Multiply every term by the policy step (0.02 s), as IsaacLab's reward manager and
+    legged_gym (the paper's stack) both do: the table's weights are per second, so the dense
+    instinct term is worth 7 per second of chase, not 7 per step. Without it returns reach
+    ~700 at gamma 0.99 and the value heads spend their capacity on scale."""
     only_positive_rewards: bool = True
     """Appendix B's non-negative clip, applied as described in the module docstring."""
     scales: tuple[tuple[str, float], ...] = ()
@@ -139,7 +145,8 @@ REGULARIZATION = {
 
 
 def _table(table, x, cfg):
-    return {name: cfg.scale(name, scale) * fn(x, cfg) for name, (fn, scale) in table.items()}
+    dt = x.ctrl_dt_s if cfg.scale_by_dt else 1.0
+    return {name: cfg.scale(name, scale) * dt * fn(x, cfg) for name, (fn, scale) in table.items()}
 
 
 def role_rewards(role: str, x: RewardInputs, cfg: RewardConfig):

@@ -10,6 +10,8 @@ from sim.scene import SPAWN_HEIGHT_M
 
 from .conftest import spawn_state, with_qvel, zero_actions
 
+DT = 0.02  # policy step; reward weights are per second (RewardConfig.scale_by_dt)
+STANDING_SHAPING = 7.0 * DT  # eq. 15 with no motion: 7 x 1 per second
 FAR = {"predator": (-2.0, 0.0, 0.0), "prey": (2.0, 0.0, 0.0)}
 
 
@@ -48,7 +50,7 @@ def test_flipped_robot_is_fell_on_the_first_step(env1):
     assert int(state.outcome[0]) == Outcome.PRED_FELL
     assert float(state.done[0]) == 1.0
     assert float(state.info["terminated"][0]) == 1.0 and float(state.info["truncated"][0]) == 0.0
-    assert float(state.reward["predator"]["sparse"][0]) == pytest.approx(-10.0)
+    assert float(state.reward["predator"]["sparse"][0]) == pytest.approx(-10.0 * DT)
 
 
 def test_tilted_robot_is_fell(env1):
@@ -66,9 +68,9 @@ def test_robots_half_a_metre_apart_are_caught(env1):
     state = env1.step(state, zero_actions(env1))
     assert int(state.outcome[0]) == Outcome.CAUGHT
     assert float(state.info["terminated"][0]) == 1.0
-    # Caught on the first step: the catch reward is 50 x time-to-go = 50 x 1000/1000.
-    assert float(state.reward["predator"]["sparse"][0]) == pytest.approx(50.0)
-    assert float(state.reward["prey"]["sparse"][0]) == pytest.approx(-10.0)
+    # Caught on the first step: the catch reward is 50 x time-to-go (1000/1000) x dt (0.02 s).
+    assert float(state.reward["predator"]["sparse"][0]) == pytest.approx(50.0 * DT)
+    assert float(state.reward["prey"]["sparse"][0]) == pytest.approx(-10.0 * DT)
     # Auto-reset: the new episode starts at step 0 with the robots spawned >= 2 m apart.
     assert int(state.info["step"][0]) == 0
     qpos = state.data.qpos[0]
@@ -83,7 +85,7 @@ def test_timeout_at_exactly_step_1000(env1):
     assert outcomes[999] == Outcome.TIMEOUT
     assert dones.index(1.0) == 999
     assert float(state.info["truncated"][0]) == 1.0 and float(state.info["terminated"][0]) == 0.0
-    assert float(state.reward["prey"]["sparse"][0]) == pytest.approx(50.0)  # survival
+    assert float(state.reward["prey"]["sparse"][0]) == pytest.approx(50.0 * DT)  # survival
     assert int(state.metrics["episode_length"][0]) == 1000
 
 
@@ -95,17 +97,18 @@ def _shaping_after_one_step(env, predator, prey, role, velocity):
 
 def test_predator_head_first_at_prey_earns_positive_shaping_and_crab_walking_less(env1):
     # Prey 3 m ahead on +x. Facing +x and running at it: gap rate ~ -1 m/s, head-first factor ~ 1,
-    # shaping ~ 7 (1 + (e^1 - 1)) = 19. Facing +y (yaw 90 deg) and moving +x: factor ~ 0, shaping ~ 7.
+    # shaping ~ 7 (1 + (e^1 - 1)) dt = 0.38. Facing +y (yaw 90 deg) and moving +x: factor ~ 0,
+    # shaping ~ 7 dt = 0.14.
     head_first = _shaping_after_one_step(env1, (0.0, 0.0, 0.0), (3.0, 0.0, 0.0), "predator", [1.0, 0, 0])
     crab = _shaping_after_one_step(env1, (0.0, 0.0, np.pi / 2), (3.0, 0.0, 0.0), "predator", [1.0, 0, 0])
     assert head_first > 0 and crab > 0
-    assert head_first > crab + 5.0
+    assert head_first > crab + 5.0 * DT
 
 
 def test_prey_moving_away_earns_positive_shaping(env1):
     away = _shaping_after_one_step(env1, (0.0, 0.0, 0.0), (3.0, 0.0, 0.0), "prey", [1.0, 0, 0])
     towards = _shaping_after_one_step(env1, (0.0, 0.0, 0.0), (3.0, 0.0, np.pi), "prey", [-1.0, 0, 0])
-    assert away > 7.0 > towards > 0
+    assert away > STANDING_SHAPING > towards > 0
 
 
 def test_observation_shapes_follow_the_slot_table_and_are_finite(env2):

@@ -23,7 +23,8 @@ def inputs(**kw):
     return rewards.RewardInputs(**base)
 
 
-CFG = rewards.RewardConfig()
+# Hand-computed values below use the paper's raw weights (no x dt); one test checks the dt scale.
+CFG = rewards.RewardConfig(scale_by_dt=False)
 
 
 def test_instinct_matches_eq_15():
@@ -51,7 +52,7 @@ def test_regularizers_are_penalties():
         lin_vel_body=jnp.array([0.0, 0.0, 0.5]), action=jnp.ones(12),
         penalized_contact_force=jnp.array([0.0, 5.0, 0.0, 0.0, 0.0]),
     )
-    groups, metrics = rewards.role_rewards("prey", x, rewards.RewardConfig(only_positive_rewards=False))
+    groups, metrics = rewards.role_rewards("prey", x, rewards.RewardConfig(scale_by_dt=False, only_positive_rewards=False))
     # v_z^2 * -1 = -0.25; action rate 12 * -0.01 = -0.12; one penalized contact * -10.
     assert float(metrics["reward/prey/regularization/lin_vel_z"]) == pytest.approx(-0.25)
     assert float(metrics["reward/prey/regularization/action_rate"]) == pytest.approx(-0.12)
@@ -80,7 +81,15 @@ def test_catch_reward_is_time_discounted():
 
 
 def test_scale_override():
-    cfg = rewards.RewardConfig(scales=(("catch", 100.0),))
+    cfg = rewards.RewardConfig(scale_by_dt=False, scales=(("catch", 100.0),))
     g, _ = rewards.role_rewards("predator", inputs(caught=jnp.array(True)), cfg)
     assert float(g["sparse"]) == pytest.approx(100.0)
     assert np.isfinite(float(g["regularization"]))
+
+
+def test_terms_are_scaled_by_the_policy_step_by_default():
+    # Standing still: instinct = 7 * 1 per second -> 7 * 0.02 = 0.14 per 20 ms step; a catch at
+    # the first step 50 * 1 * 0.02 = 1.0.
+    g, _ = rewards.role_rewards("predator", inputs(caught=jnp.array(True)), rewards.RewardConfig())
+    assert float(g["shaping"]) == pytest.approx(0.14)
+    assert float(g["sparse"]) == pytest.approx(1.0)

@@ -1,0 +1,26 @@
+"""Keeps the headline columns of a fused-trainer metrics.jsonl (for committing under runs/).
+
+    python benchmarks/trim_metrics.py runs/x/metrics.jsonl benchmarks/runs/x.jsonl
+"""
+
+import json
+import sys
+
+KEEP = (
+    "iteration", "env_steps", "env_steps_per_s", "time", "episodes", "locomotion_failure_rate",
+    "prey_win_rate", "planar_speed/predator", "planar_speed/prey", "distance_m",
+    "episodes/caught", "episodes/safe_zone", "episodes/timeout", "episodes/pred_fell", "episodes/prey_fell",
+    "predator/loss/value", "prey/loss/value", "predator/ppo/approx_kl", "prey/ppo/approx_kl",
+    "predator/ppo/action_std", "prey/ppo/action_std",
+)
+
+
+def main(src, dst):
+    with open(src) as f, open(dst, "w") as out:
+        for line in f:
+            row = json.loads(line)
+            out.write(json.dumps({k: row[k] for k in KEEP if k in row}) + "\n")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])

@@ -1,0 +1,103 @@
+"""Learner checkpoints: one flax-msgpack file (never pickle) plus its sha256.
+
+A checkpoint holds params (actor, critic, both normalisers), optimiser state and counters, as a
+msgpack map `{"format", "metadata", "state"}`. It is written atomically (temp file, fsync,
+rename) with a `<file>.sha256` beside it; `load` recomputes the hash and refuses a file whose
+bytes do not match, or whose structure does not fit the expected state, with a clear error.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pathlib
+import tempfile
+from typing import Any
+
+import flax.serialization
+import jax
+import msgpack
+import numpy as np
+
+FORMAT = "pounce-learner-checkpoint-v1"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, corrupted or does not match the expected state."""
+
+
+def _write_atomic(path: pathlib.Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # make the rename itself durable
+    finally:
+        os.close(dir_fd)
+
+
+def to_bytes(state: Any, metadata: dict[str, Any]) -> bytes:
+    state_dict = flax.serialization.to_state_dict(jax.device_get(state))
+    return flax.serialization.msgpack_serialize(
+        {"format": FORMAT, "metadata": json.dumps(metadata, sort_keys=True), "state": state_dict}
+    )
+
+
+def from_bytes(target: Any, data: bytes) -> tuple[Any, dict[str, Any]]:
+    try:
+        raw = flax.serialization.msgpack_restore(data)
+    except (msgpack.exceptions.ExtraData, ValueError, TypeError, KeyError) as err:
+        raise CheckpointError(f"not a pounce checkpoint: {err}") from err
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise CheckpointError(f"not a {FORMAT} file")
+    try:
+        state = flax.serialization.from_state_dict(target, raw["state"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(f"checkpoint does not match the expected state: {err}") from err
+    for expected, got in zip(jax.tree_util.tree_leaves(target), jax.tree_util.tree_leaves(state)):
+        if np.shape(expected) != np.shape(got):
+            raise CheckpointError(f"checkpoint leaf of shape {np.shape(got)} where {np.shape(expected)} was expected")
+    return state, json.loads(raw["metadata"])
+
+
+def save(path: str | os.PathLike, state: Any, metadata: dict[str, Any]) -> str:
+    """Writes the checkpoint and its .sha256; returns the hex sha256 of the file."""
+    path = pathlib.Path(path)
+    data = to_bytes(state, metadata)
+    digest = hashlib.sha256(data).hexdigest()
+    _write_atomic(path, data)
+    _write_atomic(path.with_name(path.name + ".sha256"), f"{digest}  {path.name}\n".encode())
+    return digest
+
+
+def load(path: str | os.PathLike, target: Any) -> tuple[Any, dict[str, Any], str]:
+    """-> (state shaped like `target`, metadata, sha256). Raises CheckpointError on any mismatch."""
+    path = pathlib.Path(path)
+    sidecar = path.with_name(path.name + ".sha256")
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    if not sidecar.is_file():
+        raise CheckpointError(f"{path} has no {sidecar.name}: refusing an unverifiable checkpoint")
+    data = path.read_bytes()
+    expected = sidecar.read_text().split()[0] if sidecar.read_text().strip() else ""
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != expected:
+        raise CheckpointError(f"{path} is corrupted: sha256 {digest[:16]}... != recorded {expected[:16]}...")
+    state, metadata = from_bytes(target, data)
+    return state, metadata, digest
+
+
+def latest(directory: str | os.PathLike, pattern: str = "*.ckpt") -> pathlib.Path | None:
+    """The newest checkpoint in `directory` by name (names carry zero-padded iteration numbers)."""
+    files = sorted(pathlib.Path(directory).glob(pattern))
+    return files[-1] if files else None

@@ -1,0 +1,265 @@
+"""The fused self-play trainer: env, shared rollout and both PPO learners in one process.
+
+Same-era self-play (latest predator vs latest prey), the paper's setting (§3.1, §4). It is the
+proof that the maths learns and the baseline every service-pipeline figure is compared with.
+
+    pounce train-fused --config deploy/profiles/fused_local.toml [--num-envs N] [--resume]
+
+One iteration = a `horizon`-step rollout of `num_envs` envs, then one PPO update per role, all
+inside one jitted function. Progress is a live line on stderr; metrics are appended to
+`<run_dir>/metrics.jsonl`; checkpoints go to `<run_dir>/checkpoints/iter-NNNNNNNN.ckpt` (both
+roles in one file) every `checkpoint_every` iterations, at the end, and on SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import signal
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from services.common import config as config_lib
+from services.learner import checkpoint, ppo
+from sim import make_env
+from sim.networks import PolicyNetworks, policy_params
+from sim.outcome import Outcome
+from sim.rollout import make_rollout
+from sim.scene import ROLES
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainSection:
+    num_envs: int = 4096
+    horizon: int = 32
+    """Rollout length in policy steps (Appendix A: 32)."""
+    iterations: int = 1000
+    seed: int = 0
+    checkpoint_every: int = 50
+    run_dir: str = "runs/fused"
+    log_every: int = 1
+    """Iterations between metric lines (each one syncs the device)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSection:
+    terrain: str = "flat"
+    obs: str = "privileged"
+
+
+@dataclasses.dataclass(frozen=True)
+class FusedConfig:
+    train: TrainSection = TrainSection()
+    env: EnvSection = EnvSection()
+    ppo: ppo.PPOConfig = ppo.PPOConfig()
+
+    def __post_init__(self):
+        if self.train.num_envs < 1 or self.train.horizon < 1 or self.train.iterations < 0:
+            raise ValueError("train.num_envs and train.horizon must be >= 1, iterations >= 0")
+        if (self.train.num_envs * self.train.horizon) % self.ppo.minibatches:
+            raise ValueError(
+                f"num_envs * horizon = {self.train.num_envs * self.train.horizon} must split into "
+                f"ppo.minibatches = {self.ppo.minibatches}"
+            )
+
+
+def episode_stats(traj) -> dict[str, jax.Array]:
+    """Outcome counts and speeds of one rollout (device side, scalars)."""
+    ended = traj.terminated + traj.truncated > 0
+    stats = {
+        f"episodes/{o.name.lower()}": jnp.sum(ended & (traj.outcome == o)).astype(jnp.float32)
+        for o in Outcome
+        if o != Outcome.NONE
+    }
+    for role in ROLES:
+        stats[f"planar_speed/{role}"] = traj.metrics[f"planar_speed/{role}"].mean()
+    stats["distance_m"] = traj.metrics["distance_m"].mean()
+    for role in ROLES:
+        reward = traj.roles[role].reward  # [T, B, 3]
+        for i, group in enumerate(("shaping", "sparse", "regularization")):
+            stats[f"reward/{role}/{group}"] = reward[..., i].mean()
+    return stats
+
+
+def summarize(stats: dict[str, float]) -> dict[str, float]:
+    """Adds the headline rates: falls over all ended episodes; prey wins over non-fall ones."""
+    counts = {o.name.lower(): stats[f"episodes/{o.name.lower()}"] for o in Outcome if o != Outcome.NONE}
+    episodes = sum(counts.values())
+    falls = counts["pred_fell"] + counts["prey_fell"]
+    decided = counts["caught"] + counts["safe_zone"] + counts["timeout"]
+    out = dict(stats)
+    out["episodes"] = episodes
+    out["locomotion_failure_rate"] = falls / episodes if episodes else float("nan")
+    out["prey_win_rate"] = (counts["safe_zone"] + counts["timeout"]) / decided if decided else float("nan")
+    return out
+
+
+class FusedTrainer:
+    def __init__(self, cfg: FusedConfig):
+        self.cfg = cfg
+        t = cfg.train
+        self.env = make_env(cfg.env.terrain, obs=cfg.env.obs, num_envs=t.num_envs)
+        self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
+        self.rollout = make_rollout(self.env, self.networks, t.horizon)
+        self.run_dir = pathlib.Path(t.run_dir)
+        self.checkpoint_dir = self.run_dir / "checkpoints"
+        self.iteration_fn = jax.jit(self._iteration)
+        self.env_steps_per_iteration = t.num_envs * t.horizon
+
+    def init_learners(self, key):
+        k = dict(zip(ROLES, jax.random.split(key, len(ROLES))))
+        return {role: ppo.init_learner(self.networks, self.cfg.ppo, k[role]) for role in ROLES}
+
+    def _iteration(self, learners, env_state, key):
+        k_rollout, *k_update = jax.random.split(key, 1 + len(ROLES))
+        params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
+        env_state, traj = self.rollout(params_by_role, env_state, k_rollout)
+        metrics = episode_stats(traj)
+        new_learners = {}
+        for role, k in zip(ROLES, k_update):
+            new_learners[role], m = ppo.update(
+                learners[role], self.networks, traj.roles[role], traj.terminated, traj.truncated, k, self.cfg.ppo
+            )
+            metrics.update({f"{role}/{name}": value for name, value in m.items()})
+        return new_learners, env_state, metrics
+
+    # --- checkpoints ---
+
+    def save(self, learners, iteration: int, env_steps: int) -> dict[str, pathlib.Path]:
+        """One file per role (what a role's learner service keeps too); the prey file is
+        written last, so a complete pair is the one whose prey file exists."""
+        paths = {}
+        for role in ROLES:
+            paths[role] = self.checkpoint_dir / f"iter-{iteration:08d}.{role}.ckpt"
+            metadata = {
+                "role": role,
+                "iteration": iteration,
+                "env_steps": env_steps,
+                "config": config_lib.to_mapping(self.cfg),
+                "kind": "fused",
+            }
+            checkpoint.save(paths[role], learners[role], metadata)
+        return paths
+
+    def restore(self, key):
+        target = self.init_learners(key)
+        last_prey = checkpoint.latest(self.checkpoint_dir, "iter-*.prey.ckpt")
+        if last_prey is None:
+            raise checkpoint.CheckpointError(f"--resume: no checkpoint in {self.checkpoint_dir}")
+        learners, metadata = {}, {}
+        for role in ROLES:
+            path = last_prey.with_name(last_prey.name.replace(".prey.", f".{role}."))
+            learners[role], metadata[role], _ = checkpoint.load(path, target[role])
+        if metadata["predator"]["iteration"] != metadata["prey"]["iteration"]:
+            raise checkpoint.CheckpointError("predator and prey checkpoints are from different iterations")
+        return learners, metadata["prey"]
+
+    # --- the loop ---
+
+    def train(self, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+        t = self.cfg.train
+        key = jax.random.PRNGKey(t.seed)
+        key, init_key = jax.random.split(key)
+        start_iteration, env_steps = 0, 0
+        if resume:
+            learners, metadata = self.restore(init_key)
+            start_iteration, env_steps = metadata["iteration"], metadata["env_steps"]
+        else:
+            learners = self.init_learners(init_key)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        # Each iteration's keys come from (seed, iteration), so a resumed run continues the
+        # same random stream it would have had.
+        env_state = self.env.reset(jax.random.fold_in(key, 10_000_000 + start_iteration))
+
+        stop = {"signal": None}
+        previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def on_signal(signum, _frame):
+            stop["signal"] = signum
+
+        for s in previous:
+            signal.signal(s, on_signal)
+        last = {}
+        progress_bar = _Progress(t.iterations, start_iteration, enabled=progress)
+        try:
+            iteration = start_iteration
+            window_start, window_steps = time.perf_counter(), 0
+            while iteration < t.iterations and stop["signal"] is None:
+                learners, env_state, metrics = self.iteration_fn(learners, env_state, jax.random.fold_in(key, iteration))
+                iteration += 1
+                env_steps += self.env_steps_per_iteration
+                window_steps += self.env_steps_per_iteration
+                if iteration % t.log_every == 0 or iteration == t.iterations:
+                    metrics = jax.device_get(metrics)
+                    elapsed = time.perf_counter() - window_start
+                    last = summarize({k: float(np.asarray(v)) for k, v in metrics.items()})
+                    last.update(
+                        iteration=iteration,
+                        env_steps=env_steps,
+                        env_steps_per_s=window_steps / elapsed,
+                        time=time.time(),
+                    )
+                    with open(self.run_dir / "metrics.jsonl", "a") as f:
+                        f.write(json.dumps(last, allow_nan=True) + "\n")
+                    progress_bar.update(iteration, last)
+                    window_start, window_steps = time.perf_counter(), 0
+                if iteration % t.checkpoint_every == 0:
+                    self.save(learners, iteration, env_steps)
+            self.save(learners, iteration, env_steps)
+        finally:
+            progress_bar.close()
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        return {"iteration": iteration, "env_steps": env_steps, "stopped_by_signal": stop["signal"], "last": last}
+
+
+class _Progress:
+    """The live progress line (rich)."""
+
+    def __init__(self, total: int, start: int, enabled: bool):
+        self.enabled = enabled
+        if not enabled:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.progress = Progress(
+            TextColumn("iter"), MofNCompleteColumn(), BarColumn(), TimeRemainingColumn(),
+            TextColumn("{task.fields[line]}"), transient=False,
+        )
+        self.task = self.progress.add_task("train", total=total, completed=start, line="compiling...")
+        self.progress.start()
+
+    def update(self, iteration: int, m: dict[str, float]):
+        if not self.enabled:
+            return
+        line = (
+            f"{m['env_steps_per_s']:9.0f} env-steps/s  fail {m['locomotion_failure_rate']:.2f}  "
+            f"prey-win {m['prey_win_rate']:.2f}  v_pred {m['planar_speed/predator']:.2f}  "
+            f"v_prey {m['planar_speed/prey']:.2f} m/s"
+        )
+        self.progress.update(self.task, completed=iteration, line=line)
+
+    def close(self):
+        if self.enabled:
+            self.progress.stop()
+
+
+def main(args) -> int:
+    overrides = {
+        "train.num_envs": args.num_envs,
+        "train.iterations": args.iterations,
+        "train.run_dir": args.run_dir,
+        "train.seed": args.seed,
+        "train.horizon": args.horizon,
+        "train.checkpoint_every": args.checkpoint_every,
+    }
+    cfg = config_lib.load_toml(FusedConfig, args.config, overrides)
+    trainer = FusedTrainer(cfg)
+    result = trainer.train(resume=args.resume, progress=not args.no_progress)
+    print(json.dumps({k: v for k, v in result.items() if k != "last"}))
+    return 0

@@ -1,0 +1,203 @@
+"""PPO for one role (paper §3.1, §4, Appendix A), pure and jit-able, readable top to bottom.
+
+    PPOConfig -> compute_gae -> ppo_loss -> update_minibatch -> update_epoch -> update
+
+Advantages are computed once per batch, from the critic's values before the update (Acme's
+choice, not brax's recompute-per-minibatch), one GAE per value head on its own reward group, and
+summed for the policy loss. The surrogate is taken against the *behaviour* log-probabilities
+stored in the trajectory, so data from an actor whose params lag the learner is corrected by
+the importance ratio (and clipped). The observation normaliser is updated *after* SGD, so the
+first minibatch of fresh on-policy data has ratio exactly 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from sim.networks import PolicyNetworks, gaussian_entropy, gaussian_log_prob, update_normalizer
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    gamma: float = 0.99
+    """Discount."""
+    gae_lambda: float = 0.95
+    clip_ratio: float = 0.2
+    """Surrogate clip epsilon."""
+    value_coef: float = 1.0
+    """Weight of the value loss (summed over the three heads)."""
+    entropy_coef: float = 0.01
+    max_grad_norm: float = 1.0
+    learning_rate: float = 5e-4
+    epochs: int = 4
+    minibatches: int = 4
+    normalize_advantages: bool = True
+
+
+@flax.struct.dataclass
+class LearnerState:
+    params: dict[str, Any]  # actor, critic, actor_normalizer, critic_normalizer
+    opt_state: Any
+    update_step: jax.Array  # () int32: PPO updates done (env-step counters live on the host:
+    # int32 would overflow and float32 loses exactness past 2^24)
+
+
+class Batch(NamedTuple):
+    """A flat PPO batch; every array has a leading [N] axis."""
+
+    actor_obs: jax.Array
+    critic_obs: jax.Array
+    action: jax.Array
+    behaviour_log_prob: jax.Array
+    advantage: jax.Array  # [N] summed over heads
+    returns: jax.Array  # [N, 3]
+
+
+def make_optimizer(cfg: PPOConfig):
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+
+
+def init_learner(networks: PolicyNetworks, cfg: PPOConfig, key) -> LearnerState:
+    params = networks.init(key)
+    trainable = {"actor": params["actor"], "critic": params["critic"]}
+    return LearnerState(
+        params=params,
+        opt_state=make_optimizer(cfg).init(trainable),
+        update_step=jnp.zeros((), jnp.int32),
+    )
+
+
+def compute_gae(rewards, values, next_values, terminated, done, gamma, gae_lambda):
+    """Generalised advantage estimation, per value head.
+
+    Shapes: rewards, values, next_values [T, B, H]; terminated, done [T, B].
+    `next_values[t]` is the value of the state step t reached: V(s_{t+1}) while the episode
+    goes on, V(final state) where it was truncated (a timeout bootstraps), anything where it
+    terminated (masked out by `terminated`). `done` = terminated | truncated cuts the recursion
+    at episode boundaries.
+    Returns (advantages [T, B, H], returns [T, B, H]).
+    """
+    not_terminated = (1.0 - terminated)[..., None]
+    not_done = (1.0 - done)[..., None]
+    deltas = rewards + gamma * not_terminated * next_values - values
+
+    def backwards(carry, xs):
+        delta, continues = xs
+        advantage = delta + gamma * gae_lambda * continues * carry
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(
+        backwards, jnp.zeros_like(deltas[0]), (deltas, not_done), reverse=True
+    )
+    return advantages, advantages + values
+
+
+def ppo_loss(trainable, params, networks: PolicyNetworks, batch: Batch, cfg: PPOConfig):
+    """-> (loss, metrics). `trainable` holds the actor and critic weights being differentiated."""
+    p = {**params, **trainable}
+    mean, log_std = networks.distribution(p, batch.actor_obs)
+    log_prob = gaussian_log_prob(batch.action, mean, log_std)
+    log_ratio = log_prob - batch.behaviour_log_prob
+    ratio = jnp.exp(log_ratio)
+    advantage = batch.advantage
+    if cfg.normalize_advantages:
+        advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+    surrogate = jnp.minimum(
+        ratio * advantage, jnp.clip(ratio, 1.0 - cfg.clip_ratio, 1.0 + cfg.clip_ratio) * advantage
+    )
+    policy_loss = -surrogate.mean()
+    values = networks.value(p, batch.critic_obs)
+    value_loss = 0.5 * jnp.sum(jnp.square(values - batch.returns), axis=-1).mean()
+    entropy = gaussian_entropy(log_std).mean()
+    loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+    metrics = {
+        "loss/policy": policy_loss,
+        "loss/value": value_loss,
+        "loss/entropy": entropy,
+        "ppo/approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+        "ppo/clip_fraction": jnp.mean(jnp.abs(ratio - 1.0) > cfg.clip_ratio),
+        "ppo/ratio_mean": ratio.mean(),
+        "ppo/action_std": jnp.exp(log_std).mean(),
+    }
+    return loss, metrics
+
+
+def update_minibatch(state: LearnerState, batch: Batch, networks: PolicyNetworks, cfg: PPOConfig):
+    trainable = {"actor": state.params["actor"], "critic": state.params["critic"]}
+    (_, metrics), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
+        trainable, state.params, networks, batch, cfg
+    )
+    updates, opt_state = make_optimizer(cfg).update(grads, state.opt_state, trainable)
+    trainable = optax.apply_updates(trainable, updates)
+    metrics["ppo/grad_norm"] = optax.tree_utils.tree_l2_norm(grads)
+    return state.replace(params={**state.params, **trainable}, opt_state=opt_state), metrics
+
+
+def update_epoch(state: LearnerState, batch: Batch, key, networks: PolicyNetworks, cfg: PPOConfig):
+    """One pass over the batch in `cfg.minibatches` shuffled minibatches."""
+    n = batch.advantage.shape[0]
+    permutation = jax.random.permutation(key, n)
+    minibatches = jax.tree_util.tree_map(
+        lambda x: x[permutation].reshape((cfg.minibatches, -1) + x.shape[1:]), batch
+    )
+
+    def body(s, mb):
+        return update_minibatch(s, mb, networks, cfg)
+
+    return jax.lax.scan(body, state, minibatches)
+
+
+def make_batch(state: LearnerState, networks: PolicyNetworks, traj, terminated, truncated, cfg: PPOConfig) -> Batch:
+    """A role's trajectory ([T, B]) -> the flat PPO batch, with advantages from the current critic."""
+    params = jax.lax.stop_gradient(state.params)
+    values = networks.value(params, traj.critic_obs)  # [T, B, 3]
+    bootstrap = networks.value(params, traj.bootstrap_critic_obs)  # [B, 3]
+    next_obs_values = jnp.concatenate([values[1:], bootstrap[None]], axis=0)
+    final_values = networks.value(params, traj.final_critic_obs)
+    next_values = jnp.where(truncated[..., None] > 0, final_values, next_obs_values)
+    done = jnp.maximum(terminated, truncated)
+    advantages, returns = compute_gae(
+        traj.reward, values, next_values, terminated, done, cfg.gamma, cfg.gae_lambda
+    )
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+    return Batch(
+        actor_obs=flat(traj.actor_obs),
+        critic_obs=flat(traj.critic_obs),
+        action=flat(traj.action),
+        behaviour_log_prob=flat(traj.log_prob),
+        advantage=flat(advantages.sum(-1)),
+        returns=flat(returns),
+    )
+
+
+def update(state: LearnerState, networks: PolicyNetworks, traj, terminated, truncated, key, cfg: PPOConfig):
+    """One PPO update on a role's trajectory -> (state, metrics averaged over minibatches)."""
+    batch = make_batch(state, networks, traj, terminated, truncated, cfg)
+    n = batch.advantage.shape[0]
+    if n % cfg.minibatches:
+        raise ValueError(f"batch of {n} agent-steps does not split into {cfg.minibatches} minibatches")
+
+    def epoch(s, k):
+        return update_epoch(s, batch, k, networks, cfg)
+
+    state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
+    metrics = jax.tree_util.tree_map(jnp.mean, metrics)
+    params = dict(state.params)
+    params["actor_normalizer"] = update_normalizer(params["actor_normalizer"], traj.actor_obs)
+    params["critic_normalizer"] = update_normalizer(params["critic_normalizer"], traj.critic_obs)
+    metrics["value/mean_return"] = batch.returns.sum(-1).mean()
+    metrics["value/explained_variance"] = _explained_variance(state, networks, batch)  # after SGD
+    state = state.replace(params=params, update_step=state.update_step + 1)
+    return state, metrics
+
+
+def _explained_variance(state, networks, batch):
+    values = networks.value(state.params, batch.critic_obs).sum(-1)
+    returns = batch.returns.sum(-1)
+    return 1.0 - jnp.var(returns - values) / (jnp.var(returns) + 1e-8)

@@ -1,0 +1,57 @@
+"""Checkpoint files: exact round trip, corruption and mismatch rejected."""
+
+import jax
+import numpy as np
+import pytest
+
+from services.learner import checkpoint, ppo
+from sim.networks import PolicyNetworks
+
+
+@pytest.fixture(scope="module")
+def learner():
+    networks = PolicyNetworks(actor_obs_size=5, critic_obs_size=7, action_size=3)
+    state = ppo.init_learner(networks, ppo.PPOConfig(), jax.random.PRNGKey(0))
+    return networks, state
+
+
+def test_round_trip_is_exact(tmp_path, learner):
+    networks, state = learner
+    path = tmp_path / "a.ckpt"
+    digest = checkpoint.save(path, state, {"iteration": 3, "role": "prey"})
+    target = ppo.init_learner(networks, ppo.PPOConfig(), jax.random.PRNGKey(99))
+    restored, metadata, digest2 = checkpoint.load(path, target)
+    assert digest == digest2 and metadata == {"iteration": 3, "role": "prey"}
+    for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(restored)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_corrupted_file_is_rejected(tmp_path, learner):
+    _, state = learner
+    path = tmp_path / "b.ckpt"
+    checkpoint.save(path, state, {})
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(checkpoint.CheckpointError, match="corrupted"):
+        checkpoint.load(path, state)
+
+
+def test_missing_hash_and_wrong_structure_are_rejected(tmp_path, learner):
+    _, state = learner
+    path = tmp_path / "c.ckpt"
+    checkpoint.save(path, state, {})
+    other = ppo.init_learner(PolicyNetworks(9, 7, 3), ppo.PPOConfig(), jax.random.PRNGKey(0))
+    with pytest.raises(checkpoint.CheckpointError, match="shape|match"):
+        checkpoint.load(path, other)
+    (tmp_path / "c.ckpt.sha256").unlink()
+    with pytest.raises(checkpoint.CheckpointError, match="unverifiable"):
+        checkpoint.load(path, state)
+
+
+def test_not_a_checkpoint(tmp_path, learner):
+    _, state = learner
+    path = tmp_path / "d.ckpt"
+    checkpoint.save(path, {"x": np.zeros(2)}, {})
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.load(path, state)

@@ -1,0 +1,65 @@
+"""Two fused iterations on CPU with a tiny batch write checkpoints and metrics; resume continues."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from services.common.config import ConfigError, load_toml
+from services.learner import fused
+
+
+def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
+    run_dir = tmp_path / "run"
+    cfg = load_toml(fused.FusedConfig, None, {
+        "train.num_envs": 4, "train.horizon": 8, "train.iterations": 2,
+        "train.checkpoint_every": 1, "train.run_dir": str(run_dir),
+    })
+    trainer = fused.FusedTrainer(cfg)
+    result = trainer.train(progress=False)
+    assert result["iteration"] == 2 and result["env_steps"] == 2 * 4 * 8
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]
+    for key in ("locomotion_failure_rate", "prey_win_rate", "planar_speed/predator", "planar_speed/prey",
+                "env_steps_per_s", "predator/loss/value", "prey/ppo/approx_kl"):
+        assert key in rows[-1]
+    for it in (1, 2):
+        for role in ("predator", "prey"):
+            assert (run_dir / "checkpoints" / f"iter-{it:08d}.{role}.ckpt").is_file()
+            assert (run_dir / "checkpoints" / f"iter-{it:08d}.{role}.ckpt.sha256").is_file()
+
+    # --resume picks up at iteration 2 and keeps counting.
+    cfg3 = load_toml(fused.FusedConfig, None, {
+        "train.num_envs": 4, "train.horizon": 8, "train.iterations": 3,
+        "train.checkpoint_every": 1, "train.run_dir": str(run_dir),
+    })
+    trainer3 = fused.FusedTrainer(cfg3)
+    learners, metadata = trainer3.restore(__import__("jax").random.PRNGKey(0))
+    assert metadata["iteration"] == 2
+    assert int(learners["predator"].update_step) == 2
+    result = trainer3.train(resume=True, progress=False)
+    assert result["iteration"] == 3 and result["env_steps"] == 3 * 4 * 8
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+
+
+def test_config_errors_are_clear(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[train]\nnum_envz = 4\n")
+    with pytest.raises(ConfigError, match="num_envz"):
+        load_toml(fused.FusedConfig, bad)
+    bad.write_text("[train]\nnum_envs = 'many'\n")
+    with pytest.raises(ConfigError, match="train.num_envs: expected an integer"):
+        load_toml(fused.FusedConfig, bad)
+    with pytest.raises(ConfigError, match="minibatches"):
+        load_toml(fused.FusedConfig, None, {"train.num_envs": 3, "train.horizon": 1})
+
+
+def test_cli_rejects_a_missing_config_without_a_traceback(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "services.cli", "train-fused", "--config", str(tmp_path / "nope.toml")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "does not exist" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,138 @@
+"""PPO maths: GAE by hand, ratios on fresh data, finite gradients, and learning a toy problem."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from services.learner import ppo
+from sim.networks import PolicyNetworks, gaussian_log_prob, policy_params
+
+
+def test_gae_hand_computed_with_termination_and_truncation():
+    # One env, one head, gamma 0.5, lambda 0.5, T = 3:
+    #   t=0: r=1, V=2, next V(s1)=3, continues
+    #   t=1: r=1, V=3, truncated (timeout): bootstrap from V(final)=4, recursion cut
+    #   t=2: r=1, V=1, terminated: no bootstrap
+    # deltas: d0 = 1 + 0.5*3 - 2 = 0.5; d1 = 1 + 0.5*4 - 3 = 0; d2 = 1 + 0 - 1 = 0
+    # A2 = 0; A1 = d1 (cut by done) = 0; A0 = d0 + 0.25 * A1 = 0.5.
+    r = jnp.ones((3, 1, 1))
+    v = jnp.array([2.0, 3.0, 1.0]).reshape(3, 1, 1)
+    next_v = jnp.array([3.0, 4.0, 99.0]).reshape(3, 1, 1)
+    terminated = jnp.array([0.0, 0.0, 1.0]).reshape(3, 1)
+    done = jnp.array([0.0, 1.0, 1.0]).reshape(3, 1)
+    adv, ret = ppo.compute_gae(r, v, next_v, terminated, done, 0.5, 0.5)
+    np.testing.assert_allclose(adv[:, 0, 0], [0.5, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(ret[:, 0, 0], [2.5, 3.0, 1.0], atol=1e-6)
+
+
+def test_gae_without_episode_end_matches_the_recursion():
+    # No ends, gamma 0.9, lambda 0.8, V = 0, next V = 0: A_t = sum_k (0.72)^k r_{t+k}.
+    r = jnp.array([1.0, 2.0, 3.0]).reshape(3, 1, 1)
+    zeros = jnp.zeros((3, 1, 1))
+    adv, _ = ppo.compute_gae(r, zeros, zeros, jnp.zeros((3, 1)), jnp.zeros((3, 1)), 0.9, 0.8)
+    np.testing.assert_allclose(adv[:, 0, 0], [1 + 0.72 * 2 + 0.72**2 * 3, 2 + 0.72 * 3, 3.0], rtol=1e-6)
+
+
+def _toy_batch(networks, params, key, n=64):
+    k1, k2 = jax.random.split(key)
+    actor_obs = jax.random.normal(k1, (n, networks.actor_obs_size))
+    critic_obs = jax.random.normal(k2, (n, networks.critic_obs_size))
+    action, log_prob = networks.act(policy_params(params), actor_obs, jax.random.PRNGKey(3))
+    return ppo.Batch(
+        actor_obs=actor_obs, critic_obs=critic_obs, action=action, behaviour_log_prob=log_prob,
+        advantage=jax.random.normal(jax.random.PRNGKey(4), (n,)), returns=jnp.zeros((n, 3)),
+    )
+
+
+@pytest.fixture(scope="module")
+def small():
+    networks = PolicyNetworks(actor_obs_size=6, critic_obs_size=8, action_size=2)
+    cfg = ppo.PPOConfig()
+    return networks, cfg, ppo.init_learner(networks, cfg, jax.random.PRNGKey(0))
+
+
+def test_fresh_data_has_ratio_one_and_no_clipping(small):
+    networks, cfg, state = small
+    batch = _toy_batch(networks, state.params, jax.random.PRNGKey(1))
+    trainable = {"actor": state.params["actor"], "critic": state.params["critic"]}
+    _, metrics = ppo.ppo_loss(trainable, state.params, networks, batch, cfg)
+    assert float(metrics["ppo/ratio_mean"]) == pytest.approx(1.0, abs=1e-6)
+    assert float(metrics["ppo/clip_fraction"]) == 0.0
+    assert float(metrics["ppo/approx_kl"]) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_gradients_are_finite(small):
+    networks, cfg, state = small
+    batch = _toy_batch(networks, state.params, jax.random.PRNGKey(2))
+    trainable = {"actor": state.params["actor"], "critic": state.params["critic"]}
+    grads, _ = jax.grad(ppo.ppo_loss, has_aux=True)(trainable, state.params, networks, batch, cfg)
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
+    assert float(optax.tree_utils.tree_l2_norm(grads)) > 0
+
+
+def test_lagging_behaviour_policy_is_corrected_by_the_ratio(small):
+    # Log-probs recorded by an older policy: the ratio is exp(new - old) and the surrogate clips it.
+    networks, cfg, state = small
+    batch = _toy_batch(networks, state.params, jax.random.PRNGKey(5))
+    lagged = batch._replace(behaviour_log_prob=batch.behaviour_log_prob - 0.5)
+    trainable = {"actor": state.params["actor"], "critic": state.params["critic"]}
+    _, metrics = ppo.ppo_loss(trainable, state.params, networks, lagged, cfg)
+    assert float(metrics["ppo/ratio_mean"]) == pytest.approx(np.exp(0.5), rel=1e-4)
+    assert float(metrics["ppo/clip_fraction"]) == 1.0  # e^0.5 = 1.65 > 1.2 everywhere
+
+
+class ToyTrajectory:
+    """Attributes of a RoleTrajectory, for a one-step bandit-like problem."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_ppo_decisively_improves_a_toy_problem():
+    # Contextual bandit: observation o ~ N(0, 1)^2, one-step episodes, reward -(a - target(o))^2
+    # with target(o) = (0.8 o_0, -0.5 o_1). A random policy (std 1.2) earns about -3; PPO must
+    # get within a fraction of that in 60 updates.
+    networks = PolicyNetworks(actor_obs_size=2, critic_obs_size=2, action_size=2)
+    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, epochs=4, minibatches=4)
+    state = ppo.init_learner(networks, cfg, jax.random.PRNGKey(0))
+    T, B = 1, 256
+
+    def target(o):
+        return jnp.stack([0.8 * o[..., 0], -0.5 * o[..., 1]], -1)
+
+    @jax.jit
+    def iteration(state, key):
+        k_obs, k_act, k_upd = jax.random.split(key, 3)
+        obs = jax.random.normal(k_obs, (T, B, 2))
+        action, log_prob = networks.act(policy_params(state.params), obs, k_act)
+        reward = -jnp.sum(jnp.square(action - target(obs)), -1)
+        rewards3 = jnp.stack([reward, jnp.zeros_like(reward), jnp.zeros_like(reward)], -1)
+        traj = ToyTrajectory(
+            actor_obs=obs, critic_obs=obs, action=action, log_prob=log_prob, reward=rewards3,
+            final_critic_obs=obs, bootstrap_critic_obs=obs[0],
+        )
+        ones = jnp.ones((T, B))
+        state, metrics = ppo.update(state, networks, traj, ones, jnp.zeros((T, B)), k_upd, cfg)
+        mean, _ = networks.distribution(policy_params(state.params), obs)
+        return state, reward.mean(), -jnp.sum(jnp.square(mean - target(obs)), -1).mean()
+
+    key = jax.random.PRNGKey(1)
+    first_reward = None
+    for i in range(60):
+        key, k = jax.random.split(key)
+        state, reward, mean_reward = iteration(state, k)
+        first_reward = float(reward) if first_reward is None else first_reward
+    # The deterministic policy's error shrinks to a small fraction of where it started
+    # (at init the mean is ~0, so its error is E|target|^2 = 0.64 + 0.25 = 0.89).
+    assert first_reward < -2.0
+    assert float(mean_reward) > -0.1
+    assert float(reward) > first_reward / 2
+
+
+def test_log_prob_of_a_standard_normal():
+    # N(0, 1) in 2 dims at 0: -log(2 pi) = -1.8379.
+    lp = gaussian_log_prob(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2))
+    assert float(lp) == pytest.approx(-1.837877, abs=1e-5)

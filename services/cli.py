@@ -80,6 +80,21 @@ def _train_fused(args) -> int:
     return fused.main(args)
 
 
+def _service_league_db(args) -> int:
+    from services.league_db import service
+
+    return service.main(args)
+
+
+def _league(args) -> int:
+    from services.league_db import cli
+
+    return cli.main(args)
+
+
+DEFAULT_PROFILE = "deploy/profiles/local.toml"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pounce", description="predator-prey self-play for two Go2s")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -112,6 +127,36 @@ def build_parser() -> argparse.ArgumentParser:
     fused.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in run_dir")
     fused.add_argument("--no-progress", action="store_true", help="no live progress line")
     fused.set_defaults(handler=_train_fused)
+
+    service = sub.add_parser("service", help="run one service process")
+    service_sub = service.add_subparsers(dest="service_command", required=True)
+    ldb = service_sub.add_parser("league-db", help="the league store and Zenoh hub (router)")
+    ldb.add_argument("--config", default=DEFAULT_PROFILE, help="profile TOML ([run], [league_db])")
+    ldb.add_argument("--db-url")
+    ldb.add_argument("--blob-dir")
+    ldb.add_argument("--endpoint")
+    ldb.add_argument("--ready-file", help="written once the service answers queries")
+    ldb.set_defaults(handler=_service_league_db)
+
+    league = sub.add_parser("league", help="league standings, matrix, checkpoints, matches")
+    league_sub = league.add_subparsers(dest="league_command", required=True)
+    for name, doc in (
+        ("standings", "per-checkpoint rating, games and win rate"),
+        ("matrix", "the predator x prey win-rate matrix"),
+        ("checkpoints", "registered checkpoints"),
+        ("matches", "the latest results"),
+    ):
+        p = league_sub.add_parser(name, help=doc)
+        p.add_argument("--config", default=DEFAULT_PROFILE)
+        p.add_argument("--run")
+        p.add_argument("--json", action="store_true")
+        if name in ("standings", "checkpoints"):
+            p.add_argument("--role", choices=("predator", "prey"))
+        if name in ("standings", "matrix", "matches"):
+            p.add_argument("--source", choices=("training", "evaluation"))
+        if name == "matches":
+            p.add_argument("--limit", type=int, default=50)
+        p.set_defaults(handler=_league)
     return parser
 
 

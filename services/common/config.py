@@ -88,9 +88,12 @@ def from_mapping(cls: type[T], mapping: dict[str, Any], where: str = "") -> T:
         raise ConfigError(f"{where or cls.__name__}: {err}") from err
 
 
-def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str, Any] | None = None) -> T:
+def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str, Any] | None = None,
+              only: tuple[str, ...] | None = None) -> T:
     """Reads a TOML file (or nothing) into `cls`, then applies dotted-key overrides
-    (`{"train.num_envs": 8}`) from the command line."""
+    (`{"train.num_envs": 8}`) from the command line. `only` keeps just those top-level tables
+    (a service reading its own sections of a whole-run profile); inside them every key is
+    still validated."""
     mapping: dict[str, Any] = {}
     if path is not None:
         path = pathlib.Path(path)
@@ -100,6 +103,8 @@ def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str
             mapping = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"{path}: {err}") from err
+        if only is not None:
+            mapping = {k: v for k, v in mapping.items() if k in only}
     for dotted, value in (overrides or {}).items():
         if value is None:
             continue

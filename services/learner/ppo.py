@@ -135,7 +135,7 @@ def update_minibatch(state: LearnerState, batch: Batch, networks: PolicyNetworks
     )
     updates, opt_state = make_optimizer(cfg).update(grads, state.opt_state, trainable)
     trainable = optax.apply_updates(trainable, updates)
-    metrics["ppo/grad_norm"] = optax.tree_utils.tree_l2_norm(grads)
+    metrics["ppo/grad_norm"] = optax.tree_utils.tree_norm(grads)
     return state.replace(params={**state.params, **trainable}, opt_state=opt_state), metrics
 
 

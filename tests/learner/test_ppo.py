@@ -70,7 +70,7 @@ def test_gradients_are_finite(small):
     grads, _ = jax.grad(ppo.ppo_loss, has_aux=True)(trainable, state.params, networks, batch, cfg)
     leaves = jax.tree_util.tree_leaves(grads)
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
-    assert float(optax.tree_utils.tree_l2_norm(grads)) > 0
+    assert float(optax.tree_utils.tree_norm(grads)) > 0
 
 
 def test_lagging_behaviour_policy_is_corrected_by_the_ratio(small):

@@ -1,0 +1,243 @@
+"""The league_db service: the Zenoh hub (router) and the durable store behind queryables.
+
+    pounce service league-db --config deploy/profiles/local.toml
+
+Every request is a versioned msgpack map (services/common/codec.py); every reply is `{"ok":
+true, "result": ...}` or `{"ok": false, "error": ..., "kind": ...}`. One worker thread owns the
+database connection: it drains the request queue, applies the writes of everything queued in
+one transaction (a savepoint per request, so a bad request never spoils its neighbours), commits
+once, then replies. Acknowledged therefore means durable, and group commit keeps it fast.
+Malformed requests are answered with an error, counted per kind and logged once per kind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from services.common import codec, keys
+from services.common.config import load_toml
+from services.common.zenoh_session import ZenohConfig, open_session, router_config
+from services.league_db.store import LeagueStore, RequestError
+
+log = logging.getLogger("pounce.league_db")
+
+WRITE_OPS = {"register_checkpoint", "results", "ratings"}
+
+
+@dataclasses.dataclass(frozen=True)
+class LeagueDbConfig:
+    db_url: str = "sqlite:///runs/league/league.sqlite"
+    blob_dir: str = "runs/league/blobs"
+    endpoint: str = "tcp/127.0.0.1:7447"
+    """The hub endpoint this router listens on (loopback by default)."""
+    connect: tuple[str, ...] = ()
+    """Other routers to connect to (several hosts)."""
+    max_request_bytes: int = 64 * 1024 * 1024
+    blob_chunk_bytes: int = 4 * 1024 * 1024
+    max_batch: int = 256
+    """Requests applied in one transaction at most."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSection:
+    name: str = "local"
+
+
+@dataclasses.dataclass(frozen=True)
+class ServiceFile:
+    """The parts of a profile this service (and the league CLI) reads."""
+
+    run: RunSection = RunSection()
+    league_db: LeagueDbConfig = LeagueDbConfig()
+
+
+def load_service_file(path, overrides=None) -> ServiceFile:
+    return load_toml(ServiceFile, path, overrides, only=("run", "league_db"))
+
+
+class Counters:
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.rejected: dict[str, int] = {}
+        self.handled: dict[str, int] = {}
+
+    def reject(self, kind: str, detail: str):
+        with self.lock:
+            first = kind not in self.rejected
+            self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        if first:
+            log.warning("rejected a request (%s): %s (further ones of this kind are only counted)", kind, detail)
+
+    def handle(self, op: str):
+        with self.lock:
+            self.handled[op] = self.handled.get(op, 0) + 1
+
+
+class LeagueDbService:
+    def __init__(self, cfg: LeagueDbConfig, instance: str = "0"):
+        self.cfg = cfg
+        self.instance = instance
+        self.counters = Counters()
+        self.requests: queue.Queue = queue.Queue(maxsize=10_000)
+        self.stopping = threading.Event()
+        self.ready = threading.Event()
+        self.worker = threading.Thread(target=self._work, name="league-db-worker", daemon=True)
+
+    # --- Zenoh side (callbacks run on Zenoh threads: decode, then hand to the worker) ---
+
+    def _on_query(self, op: str, query: zenoh.Query):
+        try:
+            run = keys.run_of(query.key_expr)
+            payload = query.payload.to_bytes() if query.payload is not None else codec.encode({})
+            body = codec.decode(payload, max_bytes=self.cfg.max_request_bytes)
+        except (codec.BadMessage, ValueError) as err:
+            kind = getattr(err, "kind", "bad_key")
+            self.counters.reject(kind, str(err))
+            query.reply_err(codec.error(str(err), kind))
+            return
+        try:
+            self.requests.put_nowait((op, run, body, query))
+        except queue.Full:
+            self.counters.reject("overloaded", "request queue full")
+            query.reply_err(codec.error("league_db is overloaded, retry", "overloaded"))
+
+    # --- the worker: owns the store ---
+
+    def _work(self):
+        store = LeagueStore(self.cfg.db_url, self.cfg.blob_dir)
+        self.ready.set()
+        try:
+            while not self.stopping.is_set() or not self.requests.empty():
+                try:
+                    first = self.requests.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                batch = [first]
+                while len(batch) < self.cfg.max_batch:
+                    try:
+                        batch.append(self.requests.get_nowait())
+                    except queue.Empty:
+                        break
+                self._apply(store, batch)
+        finally:
+            store.close()
+
+    def _apply(self, store: LeagueStore, batch):
+        replies = []
+        writes = [item for item in batch if item[0] in WRITE_OPS]
+        reads = [item for item in batch if item[0] not in WRITE_OPS]
+        if writes:
+            try:
+                with store.transaction():
+                    for op, run, body, query in writes:
+                        replies.append((query, *self._run_op(store, op, run, body)))
+            except Exception as err:  # the commit itself failed: nothing of the batch is acknowledged
+                log.exception("commit failed")
+                replies = [(q, False, codec.error(f"commit failed: {err}", "internal")) for _, _, _, q in writes]
+        for op, run, body, query in reads:
+            replies.append((query, *self._run_op(store, op, run, body)))
+        for query, good, payload in replies:
+            try:
+                if good:
+                    query.reply(query.key_expr, payload)
+                else:
+                    query.reply_err(payload)
+            except Exception:  # the querier went away: nothing to do
+                pass
+            finally:
+                query.drop()
+
+    def _run_op(self, store: LeagueStore, op: str, run: str, body: dict[str, Any]) -> tuple[bool, bytes]:
+        try:
+            result = self._dispatch(store, op, run, body)
+        except RequestError as err:
+            self.counters.reject("bad_request", str(err))
+            return False, codec.error(str(err), "bad_request")
+        except Exception as err:
+            log.exception("%s failed", op)
+            return False, codec.error(f"{op} failed: {err}", "internal")
+        self.counters.handle(op)
+        return True, codec.ok(result)
+
+    def _dispatch(self, store: LeagueStore, op: str, run: str, body: dict[str, Any]):
+        if op == "register_checkpoint":
+            return store.register_checkpoint(run, body)
+        if op == "results":
+            return store.report_results(run, body)
+        if op == "ratings":
+            return store.write_ratings(run, body)
+        if op == "checkpoints":
+            if "id" in body:
+                return [store.checkpoint(body["id"])]
+            return store.list_checkpoints(run, body.get("role"))
+        if op == "blob":
+            return store.blob_chunk(body, self.cfg.blob_chunk_bytes)
+        if op == "standings":
+            return store.standings(run, body.get("role"), body.get("source"))
+        if op == "matrix":
+            return store.matrix(run, body.get("source"))
+        if op == "matches":
+            return store.matches(run, body.get("limit", 50), body.get("source"))
+        raise RequestError(f"unknown operation {op!r}")
+
+    # --- lifecycle ---
+
+    def serve(self, on_ready=None):
+        zcfg = router_config(self.cfg.endpoint)
+        zcfg = ZenohConfig(mode=zcfg.mode, connect=self.cfg.connect, listen=zcfg.listen)
+        self.worker.start()
+        self.ready.wait()
+        session = open_session(zcfg)
+        queryables = [
+            session.declare_queryable(keys.league_any_run(op), lambda q, op=op: self._on_query(op, q))
+            for op in keys.LEAGUE_OPS
+        ]
+        token = session.liveliness().declare_token(keys.alive_any_run("league_db", self.instance))
+        log.info("league_db serving on %s (db %s)", self.cfg.endpoint, self.cfg.db_url)
+        if on_ready:
+            on_ready()
+        try:
+            while not self.stopping.is_set():
+                self.stopping.wait(0.2)
+        finally:
+            # Undeclare before close (zenoh-python #434), then let the worker finish the queue.
+            token.undeclare()
+            for q in queryables:
+                q.undeclare()
+            self.stopping.set()
+            self.worker.join(timeout=30)
+            session.close()
+            log.info("league_db stopped; handled %s, rejected %s", self.counters.handled, self.counters.rejected)
+
+    def stop(self, *_):
+        self.stopping.set()
+
+
+def main(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = load_service_file(args.config, {
+        "league_db.db_url": getattr(args, "db_url", None),
+        "league_db.endpoint": getattr(args, "endpoint", None),
+        "league_db.blob_dir": getattr(args, "blob_dir", None),
+    }).league_db
+    service = LeagueDbService(cfg, instance=str(os.getpid()))
+    signal.signal(signal.SIGTERM, service.stop)
+    signal.signal(signal.SIGINT, service.stop)
+    ready_file = getattr(args, "ready_file", None)
+
+    def on_ready():
+        if ready_file:
+            with open(ready_file, "w") as f:
+                f.write(f"{os.getpid()} {time.time()}\n")
+
+    service.serve(on_ready)
+    return 0

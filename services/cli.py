@@ -92,6 +92,24 @@ def _league(args) -> int:
     return cli.main(args)
 
 
+def _service_learner(args) -> int:
+    from services.learner import service
+
+    return service.main(args)
+
+
+def _service_actor_pool(args) -> int:
+    from services.actor_pool import service
+
+    return service.main(args)
+
+
+def _service_actor_worker(args) -> int:
+    from services.actor_pool import service
+
+    return service.worker_main(args)
+
+
 DEFAULT_PROFILE = "deploy/profiles/local.toml"
 
 
@@ -137,6 +155,21 @@ def build_parser() -> argparse.ArgumentParser:
     ldb.add_argument("--endpoint")
     ldb.add_argument("--ready-file", help="written once the service answers queries")
     ldb.set_defaults(handler=_service_league_db)
+    learner = service_sub.add_parser("learner", help="PPO learner for one role")
+    learner.add_argument("--role", required=True, choices=("predator", "prey"))
+    learner.add_argument("--config", default=DEFAULT_PROFILE)
+    learner.add_argument("--run")
+    learner.set_defaults(handler=_service_learner)
+    pool = service_sub.add_parser("actor-pool", help="rollout workers streaming trajectories")
+    pool.add_argument("--config", default=DEFAULT_PROFILE)
+    pool.add_argument("--run")
+    pool.add_argument("--workers", type=int)
+    pool.set_defaults(handler=_service_actor_pool)
+    worker = service_sub.add_parser("actor-worker", help="one actor-pool worker (started by the pool)")
+    worker.add_argument("--config", default=DEFAULT_PROFILE)
+    worker.add_argument("--run")
+    worker.add_argument("--index", type=int, default=0)
+    worker.set_defaults(handler=_service_actor_worker)
 
     league = sub.add_parser("league", help="league standings, matrix, checkpoints, matches")
     league_sub = league.add_subparsers(dest="league_command", required=True)

@@ -42,3 +42,36 @@ def alive(run: str, service: str, instance: str) -> str:
 
 def alive_any_run(service: str, instance: str) -> str:
     return f"{PREFIX}/*/alive/{_check(service, 'service')}/{_check(instance, 'instance')}"
+
+
+ROLE_NAMES = ("predator", "prey")
+
+
+def _role(role: str) -> str:
+    if role not in ROLE_NAMES:
+        raise ValueError(f"role must be predator or prey, got {role!r}")
+    return role
+
+
+def traj(run: str, role: str, actor_id: str) -> str:
+    """Where an actor publishes one role's trajectories."""
+    return f"{run_prefix(run)}/traj/{_role(role)}/{_check(actor_id, 'actor id')}"
+
+
+def traj_any_actor(run: str, role: str) -> str:
+    """What a role's learner subscribes to."""
+    return f"{run_prefix(run)}/traj/{_role(role)}/*"
+
+
+def params(run: str, role: str) -> str:
+    """A learner's published params (and its latest-params queryable)."""
+    return f"{run_prefix(run)}/params/{_role(role)}"
+
+
+def status(run: str, service: str, instance: str) -> str:
+    """A process's counters (a queryable answering JSON)."""
+    return f"{run_prefix(run)}/status/{_check(service, 'service')}/{_check(instance, 'instance')}"
+
+
+def status_any(run: str) -> str:
+    return f"{run_prefix(run)}/status/**"

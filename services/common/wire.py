@@ -30,6 +30,7 @@ DTYPES = {
     "float16": np.dtype("<f2"),
     "bfloat16": np.dtype(ml_dtypes.bfloat16),
     "int32": np.dtype("<i4"),
+    "uint32": np.dtype("<u4"),
     "int8": np.dtype("i1"),
     "uint8": np.dtype("u1"),
     "bool": np.dtype("?"),
@@ -68,6 +69,14 @@ def encode(msg: Message) -> bytes:
     specs, chunks, offset = [], [], 0
     for name, value in msg.arrays.items():
         a = np.asarray(value)
+        # JAX runs in 32 bits here: 64-bit leaves (Python floats and ints in a pytree, e.g. a
+        # normaliser's epsilon) travel as 32-bit values.
+        if a.dtype == np.float64:
+            a = a.astype(np.float32)
+        elif a.dtype == np.int64:
+            if a.size and (a.max() > np.iinfo(np.int32).max or a.min() < np.iinfo(np.int32).min):
+                raise WireError("bad_dtype", f"{name}: int64 values beyond int32")
+            a = a.astype(np.int32)
         dtype = _dtype_name(a)
         data = np.ascontiguousarray(a, dtype=DTYPES[dtype]).tobytes()
         specs.append({"name": name, "dtype": dtype, "shape": list(a.shape), "offset": offset, "nbytes": len(data)})

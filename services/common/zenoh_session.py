@@ -42,7 +42,9 @@ def build_config(cfg: ZenohConfig) -> zenoh.Config:
     if cfg.mode != "client":
         conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen) or ["tcp/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "true" if cfg.mode == "router" else "false")
+    # Gossip through the router is how peers learn of each other (multicast is off); without it
+    # peers connected to the same router exchange nothing (seen with eclipse-zenoh 1.10.2).
+    conf.insert_json5("scouting/gossip/enabled", "true")
     return conf
 
 

@@ -1,0 +1,158 @@
+"""The service pipeline vs the fused loop on one device: learned env-steps/s, bytes, policy lag.
+
+    python3 benchmarks/pipeline.py --workers 2 --num-envs 4096 --seconds 120
+
+Starts league_db, both learners and the actor pool as separate processes sharing the device
+through XLA memory fractions, waits until both learners publish their second version (compiles
+done), then measures for `--seconds`: learned agent-steps/s per learner (from their status
+queryables), bytes per agent-step sent by the actors, and the learners' median policy lag. Then
+runs the fused trainer with the same total number of envs for the same time in this process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from services.common import keys  # noqa: E402
+from services.common.plumbing import query_status  # noqa: E402
+from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E402
+from tests.league_db.conftest import free_port  # noqa: E402
+
+
+def profile(tmp, endpoint, workers, num_envs, horizon):
+    text = f"""
+[run]
+name = "bench"
+[zenoh]
+connect = ["{endpoint}"]
+[league_db]
+db_url = "sqlite:///{tmp}/league.sqlite"
+blob_dir = "{tmp}/blobs"
+endpoint = "{endpoint}"
+[learner]
+checkpoint_dir = "{tmp}/learner_{{role}}"
+checkpoint_every = 50
+[actor_pool]
+workers = {workers}
+num_envs = {num_envs}
+horizon = {horizon}
+"""
+    path = tmp / "profile.toml"
+    path.write_text(text)
+    return path
+
+
+def totals(session):
+    statuses = query_status(session, keys.status_any("bench"))
+    learned = sum(s["counters"]["agent_steps"] for s in statuses if s["service"] == "learner")
+    sent = sum(s["counters"]["bytes_sent"] for s in statuses if s["service"] == "actor")
+    produced = sum(s["counters"]["agent_steps"] for s in statuses if s["service"] == "actor")
+    lags = [s["median_policy_lag"] for s in statuses if s["service"] == "learner" and s["median_policy_lag"] is not None]
+    versions = {s["role"]: s["counters"].get("version", 0) for s in statuses if s["service"] == "learner"}
+    return learned, sent, produced, lags, versions
+
+
+def pipeline(args, tmp):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    path = profile(tmp, endpoint, args.workers, args.num_envs, args.horizon)
+    procs = []
+
+    def start(fraction, *cmd):
+        env = dict(os.environ, XLA_PYTHON_CLIENT_MEM_FRACTION=str(fraction))
+        log = open(tmp / f"{cmd[0]}-{len(procs)}.log", "wb")
+        procs.append(subprocess.Popen([sys.executable, "-m", "services.cli", "service", *cmd, "--config", str(path)],
+                                      cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+
+    start(0.01, "league-db")
+    time.sleep(1.0)
+    start(args.learner_fraction, "learner", "--role", "predator")
+    start(args.learner_fraction, "learner", "--role", "prey")
+    # The pool's workers inherit the fraction: the pool process itself imports no JAX.
+    start((1.0 - 2 * args.learner_fraction - 0.05) / args.workers, "actor-pool")
+    session = open_session(ZenohConfig(connect=(endpoint,)))
+    try:
+        deadline = time.monotonic() + args.warmup_timeout
+        while True:
+            _, _, _, _, versions = totals(session)
+            if len(versions) == 2 and min(versions.values()) >= 3:
+                break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"pipeline did not warm up: {versions}")
+            time.sleep(1.0)
+        l0, s0, p0, _, _ = totals(session)
+        t0 = time.monotonic()
+        time.sleep(args.seconds)
+        l1, s1, p1, lags, _ = totals(session)
+        dt = time.monotonic() - t0
+    finally:
+        session.close()
+        for p in procs[::-1]:
+            p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return {
+        # one env-step = both robots; each learner learns one agent-step per env-step
+        "learned_env_steps_per_s": (l1 - l0) / 2 / dt,
+        "bytes_per_agent_step": (s1 - s0) / max(1, p1 - p0),
+        "median_policy_lag": sorted(lags)[len(lags) // 2] if lags else None,
+    }
+
+
+def fused(args, tmp):
+    from services.common.config import load_toml
+    from services.learner import fused as fused_lib
+
+    cfg = load_toml(fused_lib.FusedConfig, None, {
+        "train.num_envs": args.num_envs * args.workers, "train.horizon": args.horizon, "train.iterations": 10**6,
+        "train.run_dir": str(tmp / "fused"), "train.checkpoint_every": 10**6,
+    })
+    trainer = fused_lib.FusedTrainer(cfg)
+    learners = trainer.init_learners(__import__("jax").random.PRNGKey(0))
+    state = trainer.env.reset(__import__("jax").random.PRNGKey(1))
+    import jax
+
+    for i in range(2):  # compile
+        learners, state, m = trainer.iteration_fn(learners, state, jax.random.PRNGKey(i))
+    jax.block_until_ready(m)
+    t0, n = time.monotonic(), 0
+    while time.monotonic() - t0 < args.seconds:
+        learners, state, m = trainer.iteration_fn(learners, state, jax.random.PRNGKey(100 + n))
+        n += 1
+    jax.block_until_ready(m)
+    return {"learned_env_steps_per_s": n * trainer.env_steps_per_iteration / (time.monotonic() - t0)}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--num-envs", type=int, default=16, help="envs per actor worker")
+    parser.add_argument("--horizon", type=int, default=32)
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--learner-fraction", type=float, default=0.15)
+    parser.add_argument("--warmup-timeout", type=float, default=900.0)
+    parser.add_argument("--json")
+    args = parser.parse_args(argv)
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-pipeline-"))
+    result = {"pipeline": pipeline(args, tmp), "fused": fused(args, tmp), "args": vars(args)}
+    result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"]
+    print(json.dumps(result, indent=1))
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

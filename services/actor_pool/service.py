@@ -1,0 +1,269 @@
+"""The actor pool: W worker processes, each a batched MJX env running the shared rollout.
+
+    pounce service actor-pool --config deploy/profiles/local.toml
+
+Workers are separate processes started with subprocess (`pounce service actor-worker`): never
+forked after JAX or Zenoh is imported, and nothing is pickled to them (each reads the profile). Per rollout a
+worker takes the latest params of each learning role (pushed by the learners; queried at start
+for late joiners), runs the jitted rollout (same-era: latest vs latest), and publishes each
+role's compact trajectory tagged with its behaviour param version and the opponent's checkpoint
+id; with BLOCK congestion control a slow learner makes it wait. Finished episodes are reported to
+league_db as `training` results (result id = actor id + sequence, so a retry never
+double-counts) once both roles have a registered checkpoint. Bad params messages are rejected
+and counted; the pool restarts a worker that dies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from services.common.config import load_toml
+from services.common.zenoh_session import ZenohConfig
+
+log = logging.getLogger("pounce.actor_pool")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorPoolConfig:
+    workers: int = 1
+    num_envs: int = 16
+    """Envs per worker."""
+    horizon: int = 32
+    seed: int = 0
+    max_truncated: int = 256
+    """Must match the learners' learner.max_truncated."""
+    report_results: bool = True
+    params_timeout_s: float = 300.0
+    """How long a worker waits for both learners' first params."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSection:
+    name: str = "local"
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSection:
+    terrain: str = "flat"
+    obs: str = "privileged"
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorPoolFile:
+    run: RunSection = RunSection()
+    zenoh: ZenohConfig = ZenohConfig()
+    env: EnvSection = EnvSection()
+    actor_pool: ActorPoolConfig = ActorPoolConfig()
+
+
+def load_actor_pool_file(path, overrides=None) -> ActorPoolFile:
+    return load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool"))
+
+
+class Worker:
+    """One worker process's loop (everything heavy is imported here, after spawn)."""
+
+    def __init__(self, file: ActorPoolFile, index: int, stop):
+        import jax
+
+        from services.common.plumbing import Rejections
+        from sim import SIM_VERSION, compact, make_env
+        from sim.env import ROLE_ONE_HOT
+        from sim.networks import PolicyNetworks, policy_params
+        from sim.rollout import make_rollout
+        from sim.scene import ROLES
+
+        self.jax, self.compact, self.ROLES, self.sim_version = jax, compact, ROLES, SIM_VERSION
+        self.file, self.cfg, self.index, self.stop = file, file.actor_pool, index, stop
+        self.run = file.run.name
+        self.actor_id = f"w{index}-{os.getpid()}"
+        self.env = make_env(file.env.terrain, obs=file.env.obs, num_envs=self.cfg.num_envs)
+        self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
+        self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
+        self.layouts = {r: compact.Layout(self.env.config.observation, file.env.obs, ROLE_ONE_HOT[r]) for r in ROLES}
+        rollout = make_rollout(self.env, self.networks, self.cfg.horizon)
+
+        def act_and_compact(params_by_role, env_state, key):
+            env_state, traj = rollout(params_by_role, env_state, key)
+            out = {}
+            for role in ROLES:
+                c = compact.compact(self.layouts[role], traj.roles[role], traj.terminated, traj.truncated,
+                                    self.cfg.max_truncated)
+                out[role] = compact.with_behaviour_log_prob(self.layouts[role], c, self.networks, params_by_role[role])
+            ended = traj.terminated + traj.truncated > 0
+            counts = {name: jax.numpy.sum(ended & (traj.outcome == code)) for name, code in _OUTCOME_CODES.items()}
+            return env_state, out, counts
+
+        self.step = jax.jit(act_and_compact)
+        self.rejected = Rejections(f"actor[{self.actor_id}]")
+        self.latest: dict[str, tuple] = {}  # role -> (version, checkpoint_id, params)
+        self.lock = threading.Lock()
+        self.sequence = 0
+        self.counters = {"rollouts": 0, "agent_steps": 0, "bytes_sent": 0, "results_reported": 0,
+                         "results_pending": 0}
+
+    def on_params(self, sample):
+        from services.common import wire
+
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), expect_kind="params")
+            if msg.role not in self.ROLES:
+                raise wire.WireError("wrong_role", f"params for role {msg.role!r}")
+            params = wire.unflatten_tree(self.template, msg.arrays)
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return
+        with self.lock:
+            current = self.latest.get(msg.role)
+            if current is None or msg.param_version >= current[0]:
+                self.latest[msg.role] = (msg.param_version, str(msg.meta.get("checkpoint_id", "")), params)
+
+    def wait_for_params(self, session):
+        from services.common import keys
+
+        deadline = time.monotonic() + self.cfg.params_timeout_s
+        while not self.stop.is_set():
+            with self.lock:
+                if all(r in self.latest for r in self.ROLES):
+                    return True
+            for role in self.ROLES:
+                if role not in self.latest:
+                    for reply in session.get(keys.params(self.run, role), timeout=2.0):
+                        if reply.ok is not None:
+                            self.on_params(reply.ok)
+            if time.monotonic() > deadline:
+                raise TimeoutError("no params from the learners")
+            time.sleep(0.2)
+        return False
+
+    def serve(self):
+        from services.common import keys, wire
+        from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
+        from services.common.plumbing import bulk_publisher, declare_status
+        from services.common.zenoh_session import open_session
+
+        jax = self.jax
+        with open_session(self.file.zenoh) as session:
+            sub = session.declare_subscriber(f"{keys.run_prefix(self.run)}/params/*", self.on_params)
+            publishers = {r: bulk_publisher(session, keys.traj(self.run, r, self.actor_id)) for r in self.ROLES}
+            league = LeagueClient(session, self.run, timeout_s=10.0)
+            status = declare_status(session, keys.status(self.run, "actor", self.actor_id),
+                                    lambda: {"service": "actor", "counters": dict(self.counters),
+                                             "rejected": self.rejected.snapshot()})
+            token = session.liveliness().declare_token(keys.alive(self.run, "actor", self.actor_id))
+            try:
+                if not self.wait_for_params(session):
+                    return
+                key = jax.random.PRNGKey(self.cfg.seed * 1000 + self.index)
+                key, reset_key = jax.random.split(key)
+                env_state = self.env.reset(reset_key)
+                unreported: list[dict] = []
+                while not self.stop.is_set():
+                    with self.lock:
+                        snapshot = dict(self.latest)
+                    params = {r: snapshot[r][2] for r in self.ROLES}
+                    key, k = jax.random.split(key)
+                    env_state, out, counts = self.step(params, env_state, k)
+                    self.sequence += 1
+                    for role in self.ROLES:
+                        opponent = "prey" if role == "predator" else "predator"
+                        msg = wire.Message(
+                            kind="trajectory", role=role, arrays=self.compact.to_arrays(jax.device_get(out[role])),
+                            param_version=snapshot[role][0], opponent_checkpoint=snapshot[opponent][1],
+                            actor_id=self.actor_id, sequence=self.sequence,
+                            meta={"opponent_version": snapshot[opponent][0]},
+                        )
+                        payload = wire.encode(msg)
+                        publishers[role].put(payload)
+                        self.counters["bytes_sent"] += len(payload)
+                    self.counters["rollouts"] += 1
+                    self.counters["agent_steps"] += len(self.ROLES) * self.cfg.horizon * self.cfg.num_envs
+                    if self.cfg.report_results:
+                        result = self._result(jax.device_get(counts), snapshot)
+                        if result is not None:
+                            unreported.append(result)
+                        if unreported and all(snapshot[r][1] for r in self.ROLES):
+                            try:
+                                league.report_results(unreported)
+                                self.counters["results_reported"] += len(unreported)
+                                unreported = []
+                            except (LeagueError, LeagueUnavailable) as err:
+                                log.warning("reporting results failed (kept for retry): %s", err)
+                        self.counters["results_pending"] = len(unreported)
+            finally:
+                for entity in (token, status, sub, *publishers.values()):
+                    entity.undeclare()
+
+    def _result(self, counts, snapshot):
+        """One `training` result per rollout, attributed to both roles' latest registered
+        checkpoints (the params in use are at most checkpoint_every updates newer)."""
+        episodes = int(sum(int(v) for v in counts.values()))
+        pred_ckpt, prey_ckpt = snapshot["predator"][1], snapshot["prey"][1]
+        if episodes == 0 or not pred_ckpt or not prey_ckpt:
+            return None
+        return {
+            "result_id": f"{self.actor_id}:{self.sequence}", "predator_ckpt": pred_ckpt, "prey_ckpt": prey_ckpt,
+            **{name: int(v) for name, v in counts.items()}, "episodes": episodes, "source": "training",
+            "seeds": [self.cfg.seed, self.index, self.sequence], "sim_version": self.sim_version,
+        }
+
+
+_OUTCOME_CODES = {"caught": 1, "safe_zone": 2, "timeout": 3, "pred_fell": 4, "prey_fell": 5}
+
+
+def _overrides(args):
+    return {"run.name": getattr(args, "run", None), "actor_pool.workers": getattr(args, "workers", None)}
+
+
+def worker_main(args) -> int:
+    """`pounce service actor-worker --index I`: one worker (started by the pool)."""
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s actor[{args.index}] %(levelname)s %(message)s")
+    file = load_actor_pool_file(args.config, _overrides(args))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    Worker(file, args.index, stop).serve()
+    return 0
+
+
+def main(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    file = load_actor_pool_file(args.config, _overrides(args))  # validate before starting anything
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    workers: dict[int, subprocess.Popen] = {}
+    restarts = 0
+
+    def start(i):
+        cmd = [sys.executable, "-m", "services.cli", "service", "actor-worker", "--index", str(i)]
+        if args.config:
+            cmd += ["--config", str(args.config)]
+        if getattr(args, "run", None):
+            cmd += ["--run", args.run]
+        workers[i] = subprocess.Popen(cmd)
+
+    for i in range(file.actor_pool.workers):
+        start(i)
+    while not stop.is_set():
+        stop.wait(1.0)
+        for i, p in list(workers.items()):
+            if p.poll() is not None and not stop.is_set():
+                restarts += 1
+                log.warning("worker %d exited with %s; restarting (%d restarts)", i, p.returncode, restarts)
+                start(i)
+    for p in workers.values():
+        p.terminate()
+    for p in workers.values():
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    return 0

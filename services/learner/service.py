@@ -1,0 +1,288 @@
+"""The learner service: one process per role.
+
+    pounce service learner --role predator --config deploy/profiles/local.toml
+
+receive trajectories for its role -> assemble the PPO batch -> update -> publish versioned params
+(and answer a latest-params query) -> save a local checkpoint and register it in league_db every
+`checkpoint_every` updates. On restart it resumes from its latest local checkpoint; param
+versions (one per publish) are persisted, so they keep increasing across restarts. Trajectories whose behaviour version lags the
+current one by more than `max_policy_lag` are dropped and counted; undecodable, wrong-version,
+wrong-shape or non-finite messages are rejected and counted by kind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import pathlib
+import signal
+import threading
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from services.common import keys, wire
+from services.common.config import load_toml
+from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
+from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
+from services.common.zenoh_session import ZenohConfig, open_session
+from services.learner import checkpoint, ppo
+from sim import compact, observations
+from sim.env import ROLE_ONE_HOT
+from sim.networks import PolicyNetworks, policy_params
+
+log = logging.getLogger("pounce.learner")
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerServiceConfig:
+    trajectories_per_update: int = 1
+    """Actor trajectories (each T x B_actor) concatenated into one PPO batch."""
+    max_policy_lag: int = 4
+    """Drop trajectories whose behaviour params are more than this many versions old."""
+    checkpoint_every: int = 10
+    """Save locally and register in league_db every this many updates."""
+    checkpoint_dir: str = "runs/{run}/learner_{role}"
+    keep_checkpoints: int = 3
+    """Local checkpoint files kept (league_db keeps every registered one)."""
+    inbox: int = 8
+    """Bounded inbox of trajectory messages."""
+    on_full: str = "block"
+    """block: a full inbox makes actors wait; drop_oldest: keep the newest."""
+    max_truncated: int = 256
+    """Padding of the per-trajectory list of timed-out steps (one compiled shape)."""
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSection:
+    name: str = "local"
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsSection:
+    terrain: str = "flat"
+    obs: str = "privileged"
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerFile:
+    run: RunSection = RunSection()
+    zenoh: ZenohConfig = ZenohConfig()
+    env: ObsSection = ObsSection()
+    learner: LearnerServiceConfig = LearnerServiceConfig()
+    ppo: ppo.PPOConfig = ppo.PPOConfig()
+
+
+def load_learner_file(path, overrides=None) -> LearnerFile:
+    return load_toml(LearnerFile, path, overrides, only=("run", "zenoh", "env", "learner", "ppo"))
+
+
+def params_message(role: str, state: ppo.LearnerState, version: int, checkpoint_id: str) -> bytes:
+    return wire.encode(wire.Message(
+        kind="params", role=role, arrays=wire.flatten_tree(jax.device_get(policy_params(state.params))),
+        param_version=version, meta={"checkpoint_id": checkpoint_id, "update_step": int(state.update_step)},
+    ))
+
+
+class Learner:
+    def __init__(self, file: LearnerFile, role: str):
+        if role not in ("predator", "prey"):
+            raise ValueError(f"--role must be predator or prey, got {role!r}")
+        self.file, self.role, self.cfg = file, role, file.learner
+        self.run = file.run.name
+        ocfg = observations.ObservationConfig()
+        self.layout = compact.Layout(ocfg, file.env.obs, ROLE_ONE_HOT[role])
+        actor_width = observations.width(observations.variant_slots(ocfg, file.env.obs))
+        critic_width = observations.width(observations.critic_slots(ocfg))
+        self.networks = PolicyNetworks(actor_width, critic_width, 12)
+        self.checkpoint_dir = pathlib.Path(self.cfg.checkpoint_dir.format(run=self.run, role=role))
+        self.rejected = Rejections(f"learner[{role}]")
+        self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
+                         "policy_lag_sum": 0, "checkpoints_registered": 0}
+        self.lags: list[int] = []
+        self.stop = threading.Event()
+        self._update = jax.jit(self._update_fn)
+
+    def _update_fn(self, state, c: compact.CompactTrajectory, key):
+        traj, terminated, truncated = compact.rebuild(self.layout, c)
+        return ppo.update(state, self.networks, traj, terminated, truncated, key, self.file.ppo)
+
+    # --- state ---
+
+    def initial_state(self):
+        template = ppo.init_learner(self.networks, self.file.ppo, jax.random.PRNGKey(self.cfg.seed))
+        latest = checkpoint.latest(self.checkpoint_dir, "step-*.ckpt")
+        if latest is None:
+            return template, {"checkpoint_id": "", "env_steps": 0}
+        state, metadata, _ = checkpoint.load(latest, template)
+        log.info("resumed %s from %s (update %d)", self.role, latest, int(state.update_step))
+        return state, metadata
+
+    def load_version(self) -> int:
+        path = self.checkpoint_dir / "version.json"
+        try:
+            return int(json.loads(path.read_text())["version"])
+        except (FileNotFoundError, ValueError, KeyError):
+            return 0
+
+    def store_version(self, version: int):
+        """Published versions survive a crash, so they keep increasing after a restart even when
+        the params resume from an older checkpoint (actors keep the newest version they saw)."""
+        path = self.checkpoint_dir / "version.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"version": version}))
+        os.replace(tmp, path)
+
+    def save(self, state, env_steps: int, league: LeagueClient | None, parent_id: str) -> str:
+        step = int(state.update_step)
+        path = self.checkpoint_dir / f"step-{step:010d}.ckpt"
+        checkpoint_id = parent_id
+        if league is not None:
+            try:
+                blob = checkpoint.to_bytes(state, {"role": self.role, "update_step": step})
+                checkpoint_id = league.register_checkpoint(self.role, step, env_steps, blob, parent_id or None)["id"]
+                self.counters["checkpoints_registered"] += 1
+            except (LeagueError, LeagueUnavailable) as err:
+                log.warning("could not register checkpoint %d in league_db: %s", step, err)
+        checkpoint.save(path, state, {"role": self.role, "update_step": step, "env_steps": env_steps,
+                                      "checkpoint_id": checkpoint_id})
+        for old in sorted(self.checkpoint_dir.glob("step-*.ckpt"))[: -self.cfg.keep_checkpoints]:
+            old.unlink(missing_ok=True)
+            old.with_name(old.name + ".sha256").unlink(missing_ok=True)
+        return checkpoint_id
+
+    # --- messages ---
+
+    def parse(self, key: str, payload: bytes, version: int):
+        """-> (CompactTrajectory, behaviour version) or None when rejected / stale."""
+        try:
+            msg = wire.decode(payload, expect_kind="trajectory")
+            if msg.role != self.role:
+                raise wire.WireError("wrong_role", f"{msg.role} trajectory on the {self.role} learner")
+            c = compact.from_arrays(msg.arrays, self.layout, self.cfg.max_truncated)
+        except wire.WireError as err:
+            self.rejected(err.kind, str(err))
+            return None
+        except ValueError as err:
+            self.rejected("bad_shape", str(err))
+            return None
+        lag = version - msg.param_version
+        if lag > self.cfg.max_policy_lag or lag < 0:
+            self.counters["dropped_stale"] += 1
+            return None
+        self.lags.append(lag)
+        return c, lag
+
+    def status(self):
+        lags = sorted(self.lags[-1000:])
+        return {"service": "learner", "role": self.role, "counters": dict(self.counters),
+                "rejected": self.rejected.snapshot(), "median_policy_lag": lags[len(lags) // 2] if lags else None}
+
+    # --- the loop ---
+
+    def serve(self):
+        state, metadata = self.initial_state()
+        checkpoint_id, env_steps = metadata.get("checkpoint_id", ""), metadata.get("env_steps", 0)
+        self.counters["resumed_from_update"] = int(state.update_step)
+        version = max(self.load_version(), int(state.update_step)) + 1
+        self.store_version(version)
+        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), int(state.update_step))
+        instance = f"{self.role}-{os.getpid()}"
+        with open_session(self.file.zenoh) as session:
+            league = LeagueClient(session, self.run, timeout_s=30.0)
+            inbox = BoundedInbox(self.cfg.inbox, self.cfg.on_full)
+            subscriber = session.declare_subscriber(keys.traj_any_actor(self.run, self.role), inbox)
+            publisher = bulk_publisher(session, keys.params(self.run, self.role))
+            latest = {"bytes": params_message(self.role, state, version, checkpoint_id)}
+
+            def on_params_query(query):
+                query.reply(keys.params(self.run, self.role), latest["bytes"])
+
+            params_queryable = session.declare_queryable(keys.params(self.run, self.role), on_params_query)
+            status = declare_status(session, keys.status(self.run, "learner", instance), self.status)
+            token = session.liveliness().declare_token(keys.alive(self.run, "learner", instance))
+            publisher.put(latest["bytes"])
+            self.counters["version"] = version
+            log.info("learner %s serving at version %d (update %d)", self.role, version, int(state.update_step))
+            pending = []
+            try:
+                while not self.stop.is_set():
+                    item = inbox.get(timeout=0.5)
+                    if item is None:
+                        continue
+                    parsed = self.parse(*item, version=version)
+                    if parsed is None:
+                        continue
+                    pending.append(parsed[0])
+                    self.counters["trajectories"] += 1
+                    if len(pending) < self.cfg.trajectories_per_update:
+                        continue
+                    batch = pending[0] if len(pending) == 1 else _concat(pending)
+                    pending = []
+                    key, k = jax.random.split(key)
+                    state, metrics = self._update(state, batch, k)
+                    steps = int(np.prod(batch.log_prob.shape))
+                    env_steps += steps
+                    self.counters["updates"] += 1
+                    self.counters["agent_steps"] += steps
+                    if int(state.update_step) % self.cfg.checkpoint_every == 0:
+                        checkpoint_id = self.save(state, env_steps, league, checkpoint_id)
+                    version += 1
+                    self.store_version(version)
+                    latest["bytes"] = params_message(self.role, state, version, checkpoint_id)
+                    publisher.put(latest["bytes"])
+                    self.counters["version"] = version
+                    if self.counters["updates"] % 10 == 1:
+                        m = jax.device_get(metrics)
+                        log.info("%s v%d  value loss %.3f  kl %.4f", self.role, version,
+                                 float(m["loss/value"]), float(m["ppo/approx_kl"]))
+            finally:
+                if self.counters["updates"]:
+                    self.save(state, env_steps, None, checkpoint_id)
+                inbox.close()
+                for entity in (token, status, params_queryable, subscriber, publisher):
+                    entity.undeclare()
+        log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
+
+
+def _concat(items: list[compact.CompactTrajectory]) -> compact.CompactTrajectory:
+    """Trajectories side by side along the env axis (same T); truncation indices re-based."""
+    T, B = items[0].log_prob.shape
+    out = {}
+    for name in compact.CompactTrajectory._fields:
+        parts = [getattr(c, name) for c in items]
+        if name in ("features", "action", "log_prob", "reward", "flags"):
+            out[name] = np.concatenate(parts, axis=1)
+        elif name in ("history0", "bootstrap_features"):
+            out[name] = np.concatenate(parts, axis=0)
+    total_b = B * len(items)
+    idx, feats = [], []
+    for i, c in enumerate(items):
+        valid = np.asarray(c.truncated_index) >= 0
+        flat = np.asarray(c.truncated_index)[valid]
+        t, b = flat // B, flat % B
+        idx.append(t * total_b + b + i * B)
+        feats.append(np.asarray(c.truncated_features)[valid])
+    k = len(items[0].truncated_index) * len(items)
+    idx = np.concatenate(idx).astype(np.int32)
+    feats = np.concatenate(feats)
+    pad = k - len(idx)
+    out["truncated_index"] = np.concatenate([idx, -np.ones(pad, np.int32)])
+    out["truncated_features"] = np.concatenate([feats, np.zeros((pad, feats.shape[-1]), np.float16)])
+    return compact.CompactTrajectory(**out)
+
+
+def main(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    file = load_learner_file(args.config, {"run.name": getattr(args, "run", None)})
+    learner = Learner(file, args.role)
+    signal.signal(signal.SIGTERM, lambda *_: learner.stop.set())
+    signal.signal(signal.SIGINT, lambda *_: learner.stop.set())
+    learner.serve()
+    return 0

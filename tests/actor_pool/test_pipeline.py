@@ -1,0 +1,172 @@
+"""The service pipeline on loopback: actor pool -> learners -> params back, restart, bad input.
+
+One stack for the module (its compiles dominate on 2 cores): league_db, a learner per role and
+an actor pool with one worker, on a tiny batch (4 envs x 8 steps).
+"""
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from services.common import keys, wire
+from services.common.plumbing import query_status
+from services.common.zenoh_session import ZenohConfig, open_session
+from tests.league_db.conftest import ROOT, free_port
+
+
+class Stack:
+    def __init__(self, tmp):
+        self.tmp = tmp
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.profile = tmp / "profile.toml"
+        self.profile.write_text(f"""
+[run]
+name = "t"
+[zenoh]
+connect = ["{self.endpoint}"]
+[league_db]
+db_url = "sqlite:///{tmp}/league.sqlite"
+blob_dir = "{tmp}/blobs"
+endpoint = "{self.endpoint}"
+[env]
+terrain = "flat"
+obs = "privileged"
+[learner]
+checkpoint_dir = "{tmp}/learner_{{role}}"
+checkpoint_every = 2
+max_truncated = 8
+max_policy_lag = 8
+[actor_pool]
+workers = 1
+num_envs = 4
+horizon = 8
+max_truncated = 8
+[ppo]
+minibatches = 4
+""")
+        self.procs = {}
+
+    def start(self, name, *args):
+        log = open(self.tmp / f"{name}.log", "ab")
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", "service", *args, "--config", str(self.profile)],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+        )
+
+    def stop(self):
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+class ParamsWatcher:
+    """Records every params version each role publishes."""
+
+    def __init__(self, session):
+        self.versions = {"predator": [], "prey": []}
+        self.updates = {"predator": [], "prey": []}
+        self.lock = threading.Lock()
+        self.sub = session.declare_subscriber("pounce/@v1/t/params/*", self.on_sample)
+
+    def on_sample(self, sample):
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), expect_kind="params")
+        except wire.WireError:
+            return  # the garbage test's own messages
+        with self.lock:
+            self.versions[msg.role].append(msg.param_version)
+            self.updates[msg.role].append(msg.meta["update_step"])
+
+    def wait(self, role, predicate, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                if predicate(self.versions[role], self.updates[role]):
+                    return True
+            time.sleep(0.2)
+        return False
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    s = Stack(tmp_path_factory.mktemp("pipeline"))
+    s.start("league_db", "league-db")
+    time.sleep(1.0)  # the router's listen socket; every other process also retries its connect
+    session = open_session(ZenohConfig(connect=(s.endpoint,)))
+    s.session = session
+    s.watcher = ParamsWatcher(session)
+    s.start("learner_predator", "learner", "--role", "predator")
+    s.start("learner_prey", "learner", "--role", "prey")
+    s.start("actor_pool", "actor-pool")
+    yield s
+    s.watcher.sub.undeclare()
+    s.stop()
+    session.close()
+
+
+def statuses_of(stack, want_learners=2, want_actors=1, timeout_s=120):
+    """Status replies of every process (a busy process may answer a later query)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        statuses = query_status(stack.session, keys.status_any("t"))
+        learners = {s["role"]: s for s in statuses if s["service"] == "learner"}
+        actors = [s for s in statuses if s["service"] == "actor"]
+        if (len(learners) >= want_learners and len(actors) >= want_actors) or time.monotonic() > deadline:
+            return learners, actors
+        time.sleep(0.5)
+
+
+def logs(stack):
+    return "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}" for p in stack.tmp.glob("*.log"))
+
+
+def test_trajectories_reach_the_learners_and_new_params_come_back(stack):
+    for role in ("predator", "prey"):
+        assert stack.watcher.wait(role, lambda v, u: len(u) and max(u) >= 3, 900), logs(stack)
+    learners, _ = statuses_of(stack)
+    assert learners["predator"]["counters"]["trajectories"] >= 3
+    assert learners["prey"]["median_policy_lag"] is not None and learners["prey"]["median_policy_lag"] <= 8
+    from services.common.league_client import LeagueClient
+
+    roles = {c["role"] for c in LeagueClient(stack.session, "t").checkpoints()}
+    assert roles == {"predator", "prey"}  # registered every 2 updates
+
+
+def test_a_killed_learner_resumes_from_its_checkpoint_and_versions_keep_increasing(stack):
+    before = max(stack.watcher.versions["predator"])
+    stack.procs["learner_predator"].send_signal(signal.SIGKILL)
+    stack.procs["learner_predator"].wait(timeout=10)
+    stack.start("learner_predator", "learner", "--role", "predator")
+    assert stack.watcher.wait("predator", lambda v, u: max(v) > before + 1, 600), logs(stack)
+    learners, _ = statuses_of(stack)
+    assert learners["predator"]["counters"]["resumed_from_update"] >= 2  # not from scratch
+
+
+def test_garbage_on_every_subscribed_key_is_counted_and_nothing_dies(stack):
+    garbage = [b"", b"\x00" * 7, b"PNC1" + b"\xff" * 20, wire.encode(wire.Message("params", "prey", {}))[:-1]]
+    wrong_version = bytearray(wire.encode(wire.Message("trajectory", "prey", {})))
+    for key in (keys.traj("t", "predator", "evil"), keys.traj("t", "prey", "evil"),
+                keys.params("t", "predator"), keys.params("t", "prey")):
+        for payload in garbage + [bytes(wrong_version)]:
+            stack.session.put(key, payload)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        learners, actors = statuses_of(stack)
+        if (len(learners) == 2 and actors and all(sum(s["rejected"].values()) >= 4 for s in learners.values())
+                and sum(actors[0]["rejected"].values()) >= 8):
+            break
+        time.sleep(0.5)
+    else:
+        pytest.fail(f"rejections not counted: {learners} {actors}\n{logs(stack)}")
+    for name, p in stack.procs.items():
+        assert p.poll() is None, f"{name} died\n{logs(stack)}"

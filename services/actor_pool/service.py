@@ -24,7 +24,7 @@ import sys
 import threading
 import time
 
-from services.common.config import load_toml
+from services.common.config import EnvSection, RunSection, load_toml
 from services.common.zenoh_session import ZenohConfig
 
 log = logging.getLogger("pounce.actor_pool")
@@ -44,15 +44,8 @@ class ActorPoolConfig:
     """How long a worker waits for both learners' first params."""
 
 
-@dataclasses.dataclass(frozen=True)
-class RunSection:
-    name: str = "local"
 
 
-@dataclasses.dataclass(frozen=True)
-class EnvSection:
-    terrain: str = "flat"
-    obs: str = "privileged"
 
 
 @dataclasses.dataclass(frozen=True)

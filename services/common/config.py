@@ -119,3 +119,18 @@ def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str
 def to_mapping(config: Any) -> dict[str, Any]:
     """A dataclass config as plain JSON/TOML-able data (for run records and checkpoints)."""
     return dataclasses.asdict(config)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSection:
+    """[run] in a profile: the run id that namespaces every key expression and record."""
+
+    name: str = "local"
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSection:
+    """[env] in a profile: which game the actors, learners and trainer play."""
+
+    terrain: str = "flat"
+    obs: str = "privileged"

@@ -5,7 +5,8 @@ from __future__ import annotations
 import hashlib
 import os
 import pathlib
-import tempfile
+
+from services.common.files import write_atomic
 
 
 class BlobError(RuntimeError):
@@ -29,22 +30,7 @@ class BlobStore:
         path = self.path(sha)
         if path.is_file() and self._verified(path, sha):
             return sha
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            pathlib.Path(tmp).unlink(missing_ok=True)
-            raise
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        write_atomic(path, data)
         return sha
 
     @staticmethod

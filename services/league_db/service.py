@@ -24,7 +24,8 @@ from typing import Any
 import zenoh
 
 from services.common import codec, keys
-from services.common.config import load_toml
+from services.common.config import RunSection, load_toml
+from services.common.plumbing import Rejections
 from services.common.zenoh_session import ZenohConfig, open_session, router_config
 from services.league_db.store import LeagueStore, RequestError
 
@@ -47,9 +48,6 @@ class LeagueDbConfig:
     """Requests applied in one transaction at most."""
 
 
-@dataclasses.dataclass(frozen=True)
-class RunSection:
-    name: str = "local"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,29 +62,12 @@ def load_service_file(path, overrides=None) -> ServiceFile:
     return load_toml(ServiceFile, path, overrides, only=("run", "league_db"))
 
 
-class Counters:
-    def __init__(self):
-        self.lock = threading.Lock()
-        self.rejected: dict[str, int] = {}
-        self.handled: dict[str, int] = {}
-
-    def reject(self, kind: str, detail: str):
-        with self.lock:
-            first = kind not in self.rejected
-            self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        if first:
-            log.warning("rejected a request (%s): %s (further ones of this kind are only counted)", kind, detail)
-
-    def handle(self, op: str):
-        with self.lock:
-            self.handled[op] = self.handled.get(op, 0) + 1
-
-
 class LeagueDbService:
     def __init__(self, cfg: LeagueDbConfig, instance: str = "0"):
         self.cfg = cfg
         self.instance = instance
-        self.counters = Counters()
+        self.rejected = Rejections("league_db")
+        self.handled: dict[str, int] = {}
         self.requests: queue.Queue = queue.Queue(maxsize=10_000)
         self.stopping = threading.Event()
         self.ready = threading.Event()
@@ -101,13 +82,13 @@ class LeagueDbService:
             body = codec.decode(payload, max_bytes=self.cfg.max_request_bytes)
         except (codec.BadMessage, ValueError) as err:
             kind = getattr(err, "kind", "bad_key")
-            self.counters.reject(kind, str(err))
+            self.rejected(kind, str(err))
             query.reply_err(codec.error(str(err), kind))
             return
         try:
             self.requests.put_nowait((op, run, body, query))
         except queue.Full:
-            self.counters.reject("overloaded", "request queue full")
+            self.rejected("overloaded", "request queue full")
             query.reply_err(codec.error("league_db is overloaded, retry", "overloaded"))
 
     # --- the worker: owns the store ---
@@ -160,12 +141,12 @@ class LeagueDbService:
         try:
             result = self._dispatch(store, op, run, body)
         except RequestError as err:
-            self.counters.reject("bad_request", str(err))
+            self.rejected("bad_request", str(err))
             return False, codec.error(str(err), "bad_request")
         except Exception as err:
             log.exception("%s failed", op)
             return False, codec.error(f"{op} failed: {err}", "internal")
-        self.counters.handle(op)
+        self.handled[op] = self.handled.get(op, 0) + 1  # only the worker thread writes it
         return True, codec.ok(result)
 
     def _dispatch(self, store: LeagueStore, op: str, run: str, body: dict[str, Any]):
@@ -216,7 +197,7 @@ class LeagueDbService:
             self.stopping.set()
             self.worker.join(timeout=30)
             session.close()
-            log.info("league_db stopped; handled %s, rejected %s", self.counters.handled, self.counters.rejected)
+            log.info("league_db stopped; handled %s, rejected %s", self.handled, self.rejected.snapshot())
 
     def stop(self, *_):
         self.stopping.set()

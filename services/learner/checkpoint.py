@@ -12,7 +12,6 @@ import hashlib
 import json
 import os
 import pathlib
-import tempfile
 from typing import Any
 
 import flax.serialization
@@ -20,30 +19,13 @@ import jax
 import msgpack
 import numpy as np
 
+from services.common.files import write_atomic
+
 FORMAT = "pounce-learner-checkpoint-v1"
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint that is missing, corrupted or does not match the expected state."""
-
-
-def _write_atomic(path: pathlib.Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)  # make the rename itself durable
-    finally:
-        os.close(dir_fd)
 
 
 def to_bytes(state: Any, metadata: dict[str, Any]) -> bytes:
@@ -75,8 +57,8 @@ def save(path: str | os.PathLike, state: Any, metadata: dict[str, Any]) -> str:
     path = pathlib.Path(path)
     data = to_bytes(state, metadata)
     digest = hashlib.sha256(data).hexdigest()
-    _write_atomic(path, data)
-    _write_atomic(path.with_name(path.name + ".sha256"), f"{digest}  {path.name}\n".encode())
+    write_atomic(path, data)
+    write_atomic(path.with_name(path.name + ".sha256"), f"{digest}  {path.name}\n".encode())
     return digest
 
 

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from services.common import config as config_lib
+from services.common.config import EnvSection
 from services.learner import checkpoint, ppo
 from sim import make_env
 from sim.networks import PolicyNetworks, policy_params
@@ -46,10 +47,6 @@ class TrainSection:
     """Iterations between metric lines (each one syncs the device)."""
 
 
-@dataclasses.dataclass(frozen=True)
-class EnvSection:
-    terrain: str = "flat"
-    obs: str = "privileged"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from services.common import keys, wire
-from services.common.config import load_toml
+from services.common.config import EnvSection, RunSection, load_toml
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
 from services.common.zenoh_session import ZenohConfig, open_session
@@ -58,22 +58,15 @@ class LearnerServiceConfig:
     seed: int = 0
 
 
-@dataclasses.dataclass(frozen=True)
-class RunSection:
-    name: str = "local"
 
 
-@dataclasses.dataclass(frozen=True)
-class ObsSection:
-    terrain: str = "flat"
-    obs: str = "privileged"
 
 
 @dataclasses.dataclass(frozen=True)
 class LearnerFile:
     run: RunSection = RunSection()
     zenoh: ZenohConfig = ZenohConfig()
-    env: ObsSection = ObsSection()
+    env: EnvSection = EnvSection()
     learner: LearnerServiceConfig = LearnerServiceConfig()
     ppo: ppo.PPOConfig = ppo.PPOConfig()
 

@@ -171,7 +171,7 @@ def with_behaviour_log_prob(layout: Layout, c: CompactTrajectory, networks, para
     return c._replace(log_prob=gaussian_log_prob(c.action.astype(jnp.float32), mean, log_std))
 
 
-def to_arrays(c: CompactTrajectory, keep_truncated: bool = True) -> dict[str, np.ndarray]:
+def to_arrays(c: CompactTrajectory) -> dict[str, np.ndarray]:
     """Host numpy arrays for the wire; the padded (-1) truncation entries are dropped."""
     arrays = {name: np.asarray(value) for name, value in c._asdict().items()}
     valid = arrays["truncated_index"] >= 0

@@ -254,7 +254,7 @@ class PredatorPreyEnv:
 
     # --- reset ----------------------------------------------------------------------------
 
-    def _episode_start(self, key, spawn):
+    def _episode_start(self, spawn):
         """qpos, robots, histories and obs of a fresh episode in one env."""
         qpos = self._spawn_qpos(spawn)
         qvel = jnp.zeros(self.mj_model.nv)
@@ -269,7 +269,7 @@ class PredatorPreyEnv:
         key, spawn_key = jax.random.split(key)
         if spawn is None:
             spawn = self._sample_spawn(spawn_key)
-        qpos, qvel, robots, histories = self._episode_start(key, spawn)
+        qpos, qvel, robots, histories = self._episode_start(spawn)
         data = self._data_template.replace(qpos=qpos, qvel=qvel, ctrl=self._home_ctrl())
         data = mjx.kinematics(self.model, data)
         step = jnp.zeros((), jnp.int32)
@@ -430,9 +430,9 @@ class PredatorPreyEnv:
         obs = self._observe(robots, histories, step, foot_normal)
 
         # --- auto-reset of finished envs ---
-        rng, spawn_key, reset_key = jax.random.split(info["rng"], 3)
+        rng, spawn_key = jax.random.split(info["rng"])
         spawn = self._sample_spawn(spawn_key)
-        qpos0, qvel0, robots0, histories0 = self._episode_start(reset_key, spawn)
+        qpos0, qvel0, robots0, histories0 = self._episode_start(spawn)
         no_contact = {role: jnp.zeros(4) for role in ROLES}
         obs0 = self._observe(robots0, histories0, jnp.zeros((), jnp.int32), no_contact)
 

@@ -96,7 +96,7 @@ class Learner:
         self.checkpoint_dir = pathlib.Path(self.cfg.checkpoint_dir.format(run=self.run, role=role))
         self.rejected = Rejections(f"learner[{role}]")
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
-                         "policy_lag_sum": 0, "checkpoints_registered": 0}
+                         "checkpoints_registered": 0}
         self.lags: list[int] = []
         self.stop = threading.Event()
         self._update = jax.jit(self._update_fn)

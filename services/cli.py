@@ -110,6 +110,12 @@ def _service_actor_worker(args) -> int:
     return service.worker_main(args)
 
 
+def _service_evaluator(args) -> int:
+    from services.evaluator import service
+
+    return service.main(args)
+
+
 DEFAULT_PROFILE = "deploy/profiles/local.toml"
 
 
@@ -170,6 +176,11 @@ def build_parser() -> argparse.ArgumentParser:
     worker.add_argument("--run")
     worker.add_argument("--index", type=int, default=0)
     worker.set_defaults(handler=_service_actor_worker)
+    evaluator = service_sub.add_parser("evaluator", help="fills the win-rate matrix, rates, matchmakes")
+    evaluator.add_argument("--config", default=DEFAULT_PROFILE)
+    evaluator.add_argument("--run")
+    evaluator.add_argument("--rounds", type=int, help="stop after this many rounds (default: run until stopped)")
+    evaluator.set_defaults(handler=_service_evaluator)
 
     league = sub.add_parser("league", help="league standings, matrix, checkpoints, matches")
     league_sub = league.add_subparsers(dest="league_command", required=True)
@@ -193,8 +204,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _exit_with_parent():
+    """A supervised process (POUNCE_PARENT_PID set by its supervisor) stops cleanly, SIGTERM to
+    itself, when that parent dies, even by SIGKILL: no orphan keeps publishing or holding files."""
+    import os
+    import signal
+    import threading
+
+    parent = os.environ.get("POUNCE_PARENT_PID")
+    if not parent:
+        return
+
+    def watch():
+        while os.getppid() == int(parent):
+            time.sleep(0.5)
+        print(f"pounce: parent {parent} is gone; stopping", file=sys.stderr)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(30)
+        os._exit(1)  # a clean stop that hangs must not outlive its parent
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "service":
+        _exit_with_parent()
     try:
         return args.handler(args)
     except (ValueError, RuntimeError) as err:  # bad input, bad checkpoint: a message, not a traceback

@@ -4,6 +4,12 @@
 (env_state, Trajectory)`: `horizon` policy steps of both roles acting with their own policy
 params, as one `lax.scan`. The trajectory keeps what PPO needs and nothing it can recompute
 (values are recomputed by the learner with its own critic).
+
+`make_match_runner(env, networks, groups)` is the evaluator's use of the same acting code: the
+batch is `groups` equal blocks of lanes, block g playing predator params g against prey params g
+(leaves with a leading [groups] axis), and every lane plays exactly one episode to its end
+(batch-synchronous: a lane whose episode ended keeps stepping but is no longer counted, so
+quick pairs are not over-sampled).
 """
 
 from __future__ import annotations
@@ -41,15 +47,30 @@ class Trajectory:
     metrics: dict[str, jax.Array]  # [T, B] each: planar speeds, distance
 
 
+def act(networks: PolicyNetworks, params_by_role: dict[str, Any], state: State, key, deterministic: bool,
+        groups: int | None = None):
+    """Both roles' (actions, log_probs) for one policy step. With `groups`, params leaves carry a
+    leading [groups] axis and lane block g (of B / groups contiguous lanes) acts with params g."""
+    keys = dict(zip(ROLES, jax.random.split(key, len(ROLES))))
+    actions, log_probs = {}, {}
+    for role in ROLES:
+        obs = state.obs[role]["actor"]
+        if groups is None:
+            actions[role], log_probs[role] = networks.act(params_by_role[role], obs, keys[role], deterministic)
+            continue
+        batch = obs.shape[0]
+        grouped = obs.reshape(groups, batch // groups, obs.shape[-1])
+        a, lp = jax.vmap(lambda p, o, k: networks.act(p, o, k, deterministic))(
+            params_by_role[role], grouped, jax.random.split(keys[role], groups)
+        )
+        actions[role], log_probs[role] = a.reshape(batch, -1), lp.reshape(batch)
+    return actions, log_probs
+
+
 def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, deterministic: bool = False):
     def rollout(params_by_role: dict[str, Any], env_state: State, key):
         def policy_step(state: State, step_key):
-            keys = dict(zip(ROLES, jax.random.split(step_key, len(ROLES))))
-            actions, log_probs = {}, {}
-            for role in ROLES:
-                actions[role], log_probs[role] = networks.act(
-                    params_by_role[role], state.obs[role]["actor"], keys[role], deterministic
-                )
+            actions, log_probs = act(networks, params_by_role, state, step_key, deterministic)
             next_state = env.step(state, actions)
             per_role = {
                 role: dict(
@@ -89,3 +110,55 @@ def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, d
         return env_state, trajectory
 
     return rollout
+
+
+@flax.struct.dataclass
+class MatchResults:
+    """The first episode of every lane; arrays are [B]."""
+
+    outcome: jax.Array  # int32 Outcome code (NONE if the lane had not finished)
+    length: jax.Array  # int32 policy steps the episode lasted
+    finished: jax.Array  # bool
+
+
+def make_match_runner(env: PredatorPreyEnv, networks: PolicyNetworks, groups: int, deterministic: bool = True,
+                      steps_per_check: int = 10):
+    """-> run(params_by_role, env_state, key) -> (env_state, MatchResults), jitted by the caller.
+
+    Steps until every lane's first episode has ended (at most the env's episode_steps, since a
+    timeout ends every episode), `steps_per_check` steps between the checks. The env state
+    should come from a fresh `reset` so every lane starts a new episode."""
+    if env.num_envs % groups:
+        raise ValueError(f"num_envs {env.num_envs} is not a multiple of groups {groups}")
+    max_steps = env.config.episode_steps
+
+    def run(params_by_role: dict[str, Any], env_state: State, key):
+        batch = env.num_envs
+        init = MatchResults(jnp.zeros(batch, jnp.int32), jnp.zeros(batch, jnp.int32), jnp.zeros(batch, bool))
+
+        def one_step(carry, step_key):
+            state, res, t = carry
+            actions, _ = act(networks, params_by_role, state, step_key, deterministic, groups)
+            state = env.step(state, actions)
+            newly = (state.done > 0) & ~res.finished
+            res = MatchResults(
+                outcome=jnp.where(newly, state.outcome, res.outcome),
+                length=jnp.where(newly, t + 1, res.length),
+                finished=res.finished | newly,
+            )
+            return (state, res, t + 1), None
+
+        def body(carry):
+            (state, res, t), k = carry
+            k, sub = jax.random.split(k)
+            inner, _ = jax.lax.scan(one_step, (state, res, t), jax.random.split(sub, steps_per_check))
+            return inner, k
+
+        def cond(carry):
+            (_, res, t), _ = carry
+            return ~jnp.all(res.finished) & (t < max_steps + steps_per_check)
+
+        (env_state, results, _), _ = jax.lax.while_loop(cond, body, ((env_state, init, jnp.int32(0)), key))
+        return env_state, results
+
+    return run

@@ -3,19 +3,30 @@
     pounce service actor-pool --config deploy/profiles/local.toml
 
 Workers are separate processes started with subprocess (`pounce service actor-worker`): never
-forked after JAX or Zenoh is imported, and nothing is pickled to them (each reads the profile). Per rollout a
-worker takes the latest params of each learning role (pushed by the learners; queried at start
-for late joiners), runs the jitted rollout (same-era: latest vs latest), and publishes each
-role's compact trajectory tagged with its behaviour param version and the opponent's checkpoint
-id; with BLOCK congestion control a slow learner makes it wait. Finished episodes are reported to
+forked after JAX or Zenoh is imported, and nothing is pickled to them (each reads the profile).
+
+Opponents: every `assignment_rollouts` rollouts a worker asks the evaluator's matchmaking
+queryable for an opponent of one learning role (predator and prey in turn). `latest` is
+same-era play: both roles act with their learners' latest params and both learn. A checkpoint
+id is a league opponent: its frozen policy params (fetched from league_db once, cached by blob
+sha256) act for the other role and only the asking role's trajectory is published. When no
+evaluator answers, the worker plays same-era and asks again after `match_retry_s`. When the
+opponent changes the env is reset, so every reported episode was played against one opponent.
+
+Per rollout a worker takes the latest params of each learning role (pushed by the learners;
+queried at start for late joiners), runs the jitted rollout, and publishes the learning roles'
+compact trajectories tagged with behaviour param version and the opponent's checkpoint id; with
+BLOCK congestion control a slow learner makes it wait. Finished episodes are reported to
 league_db as `training` results (result id = actor id + sequence, so a retry never
-double-counts) once both roles have a registered checkpoint. Bad params messages are rejected
-and counted; the pool restarts a worker that dies.
+double-counts) once both sides have a registered checkpoint. Bad params messages and bad
+matchmaking replies are rejected and counted; the pool restarts a worker that dies.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import logging
 import os
 import signal
@@ -23,6 +34,7 @@ import subprocess
 import sys
 import threading
 import time
+from typing import Any
 
 from services.common.config import EnvSection, RunSection, load_toml
 from services.common.zenoh_session import ZenohConfig
@@ -42,10 +54,19 @@ class ActorPoolConfig:
     report_results: bool = True
     params_timeout_s: float = 300.0
     """How long a worker waits for both learners' first params."""
+    matchmaking: bool = True
+    """Ask the evaluator for opponents (false: always same-era, latest vs latest)."""
+    assignment_rollouts: int = 8
+    """Rollouts played per opponent assignment."""
+    match_timeout_s: float = 1.0
+    match_retry_s: float = 10.0
+    """After a matchmaking query nobody answered, play same-era this long before asking again."""
+    opponent_cache: int = 8
+    """League opponents' params kept in memory (by blob sha256)."""
 
-
-
-
+    def __post_init__(self):
+        if self.workers < 1 or self.num_envs < 1 or self.horizon < 1 or self.assignment_rollouts < 1:
+            raise ValueError("actor_pool.workers, num_envs, horizon and assignment_rollouts must be >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,7 +121,11 @@ class Worker:
         self.lock = threading.Lock()
         self.sequence = 0
         self.counters = {"rollouts": 0, "agent_steps": 0, "bytes_sent": 0, "results_reported": 0,
-                         "results_pending": 0}
+                         "results_pending": 0, "assignments_same_era": 0, "assignments_league": 0,
+                         "match_fallbacks": 0, "opponents_fetched": 0}
+        self.opponents: collections.OrderedDict[str, Any] = collections.OrderedDict()  # sha256 -> params
+        self.assignments = 0
+        self.match_backoff_until = 0.0
 
     def on_params(self, sample):
         from services.common import wire
@@ -136,6 +161,57 @@ class Worker:
             time.sleep(0.2)
         return False
 
+    # --- opponents ---
+
+    def next_assignment(self, session, league) -> Assignment:
+        """Asks matchmaking for an opponent of one learning role (the roles take turns)."""
+        from services.common import codec, keys
+
+        role = self.ROLES[self.assignments % len(self.ROLES)]
+        self.assignments += 1
+        if not self.cfg.matchmaking or time.monotonic() < self.match_backoff_until:
+            return SAME_ERA
+        reply = None
+        for r in session.get(keys.match(self.run, role), payload=codec.encode({"actor_id": self.actor_id}),
+                             timeout=self.cfg.match_timeout_s):
+            try:
+                if r.ok is None:
+                    raise codec.BadMessage("match_error", codec.decode(r.err.payload.to_bytes()).get("error", "?"))
+                reply = _parse_match(codec.decode(r.ok.payload.to_bytes(), max_bytes=1 << 16), role)
+            except codec.BadMessage as err:
+                self.rejected(err.kind, str(err))
+            break
+        if reply is None:
+            self.counters["match_fallbacks"] += 1
+            self.match_backoff_until = time.monotonic() + self.cfg.match_retry_s
+            return SAME_ERA
+        if reply["opponent"] == LATEST:
+            return SAME_ERA
+        other = "prey" if role == "predator" else "predator"
+        try:
+            params = self.opponent_params(league, reply["opponent"], reply["sha256"])
+        except Exception as err:  # unreachable league_db, corrupt or foreign blob: play same-era instead
+            self.rejected("opponent_params", f"{reply['opponent']}: {err}")
+            return SAME_ERA
+        return Assignment(learning=(role,), frozen_role=other, frozen_id=reply["opponent"], frozen_params=params,
+                          kind=reply["kind"])
+
+    def opponent_params(self, league, checkpoint_id: str, sha256: str):
+        from services.common.checkpoint import policy_params_from_blob
+
+        if sha256 in self.opponents:
+            self.opponents.move_to_end(sha256)
+            return self.opponents[sha256]
+        blob = league.fetch_blob(checkpoint_id)
+        if hashlib.sha256(blob).hexdigest() != sha256:
+            raise ValueError("blob sha256 differs from the one matchmaking named")
+        params = policy_params_from_blob(self.template, blob)
+        self.counters["opponents_fetched"] += 1
+        self.opponents[sha256] = params
+        while len(self.opponents) > self.cfg.opponent_cache:
+            self.opponents.popitem(last=False)
+        return params
+
     def serve(self):
         from services.common import keys, wire
         from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
@@ -158,26 +234,38 @@ class Worker:
                 key, reset_key = jax.random.split(key)
                 env_state = self.env.reset(reset_key)
                 unreported: list[dict] = []
+                assignment, rollouts_left = SAME_ERA, 0
                 while not self.stop.is_set():
+                    if rollouts_left == 0:
+                        new = self.next_assignment(session, league)
+                        if new.frozen_id != assignment.frozen_id:
+                            # a new opponent: fresh episodes, so each reported one had a single opponent
+                            key, reset_key = jax.random.split(key)
+                            env_state = self.env.reset(reset_key)
+                        assignment, rollouts_left = new, self.cfg.assignment_rollouts
+                        self.counters["assignments_league" if new.frozen_id else "assignments_same_era"] += 1
+                    rollouts_left -= 1
                     with self.lock:
                         snapshot = dict(self.latest)
+                    if assignment.frozen_id:  # the league opponent acts with its frozen params
+                        snapshot[assignment.frozen_role] = (-1, assignment.frozen_id, assignment.frozen_params)
                     params = {r: snapshot[r][2] for r in self.ROLES}
                     key, k = jax.random.split(key)
                     env_state, out, counts = self.step(params, env_state, k)
                     self.sequence += 1
-                    for role in self.ROLES:
+                    for role in assignment.learning:
                         opponent = "prey" if role == "predator" else "predator"
                         msg = wire.Message(
                             kind="trajectory", role=role, arrays=self.compact.to_arrays(jax.device_get(out[role])),
                             param_version=snapshot[role][0], opponent_checkpoint=snapshot[opponent][1],
                             actor_id=self.actor_id, sequence=self.sequence,
-                            meta={"opponent_version": snapshot[opponent][0]},
+                            meta={"opponent_version": snapshot[opponent][0], "assignment": assignment.kind},
                         )
                         payload = wire.encode(msg)
                         publishers[role].put(payload)
                         self.counters["bytes_sent"] += len(payload)
                     self.counters["rollouts"] += 1
-                    self.counters["agent_steps"] += len(self.ROLES) * self.cfg.horizon * self.cfg.num_envs
+                    self.counters["agent_steps"] += len(assignment.learning) * self.cfg.horizon * self.cfg.num_envs
                     if self.cfg.report_results:
                         result = self._result(jax.device_get(counts), snapshot)
                         if result is not None:
@@ -209,6 +297,39 @@ class Worker:
 
 
 _OUTCOME_CODES = {"caught": 1, "safe_zone": 2, "timeout": 3, "pred_fell": 4, "prey_fell": 5}
+LATEST = "latest"
+
+
+@dataclasses.dataclass(frozen=True)
+class Assignment:
+    """Who plays whom for the next rollouts: the learning roles, and a frozen league opponent."""
+
+    learning: tuple[str, ...] = ("predator", "prey")
+    frozen_role: str = ""
+    frozen_id: str = ""
+    frozen_params: Any = None
+    kind: str = "same_era"
+
+
+SAME_ERA = Assignment()
+
+
+def _parse_match(body: dict, role: str) -> dict:
+    """A matchmaking reply -> {opponent, kind, sha256}; anything else is a BadMessage."""
+    from services.common.codec import BadMessage
+
+    result = body.get("result")
+    if not isinstance(result, dict) or result.get("role") != role:
+        raise BadMessage("bad_match", f"not an assignment for {role}: {result!r:.200}")
+    opponent, kind = result.get("opponent"), result.get("kind")
+    if not isinstance(opponent, str) or not opponent or not isinstance(kind, str):
+        raise BadMessage("bad_match", "assignment without opponent or kind")
+    other = "prey" if role == "predator" else "predator"
+    if opponent != LATEST:
+        # checkpoint ids are <run>:<role>:<step>; only the other role's can act as the opponent
+        if opponent.split(":")[-2:-1] != [other] or not isinstance(result.get("sha256"), str):
+            raise BadMessage("bad_match", f"{opponent!r} is not a {other} checkpoint with a sha256")
+    return {"opponent": opponent, "kind": kind, "sha256": result.get("sha256", "")}
 
 
 def _overrides(args):
@@ -241,7 +362,7 @@ def main(args) -> int:
             cmd += ["--config", str(args.config)]
         if getattr(args, "run", None):
             cmd += ["--run", args.run]
-        workers[i] = subprocess.Popen(cmd)
+        workers[i] = subprocess.Popen(cmd, env=dict(os.environ, POUNCE_PARENT_PID=str(os.getpid())))
 
     for i in range(file.actor_pool.workers):
         start(i)

@@ -75,3 +75,8 @@ def status(run: str, service: str, instance: str) -> str:
 
 def status_any(run: str) -> str:
     return f"{run_prefix(run)}/status/**"
+
+
+def match(run: str, role: str) -> str:
+    """The evaluator's matchmaking queryable for one learning role."""
+    return f"{run_prefix(run)}/match/{_role(role)}"

@@ -107,7 +107,7 @@ def nash(payoff: np.ndarray) -> Nash:
     payoff = np.asarray(payoff, float)
     value, predator = _maximin(payoff)
     _, prey = _maximin(1.0 - payoff.T)
-    return Nash(value, predator, prey)
+    return Nash(float(np.clip(value, 0.0, 1.0)) + 0.0, predator, prey)  # LP round-off can leave -1e-12
 
 
 def pfsp_weights(win_rates: np.ndarray, mode: str = "hard", eps: float = 1e-8) -> np.ndarray:
@@ -123,3 +123,24 @@ def pfsp_weights(win_rates: np.ndarray, mode: str = "hard", eps: float = 1e-8) -
     if total < eps:
         return np.full_like(x, 1.0 / len(x))
     return w / total
+
+
+def matrix_counts(predators: list[str], preys: list[str], cells) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """league_db matrix rows -> (predator wins, decided games, all episodes), each [P, Q]."""
+    row = {c: i for i, c in enumerate(predators)}
+    col = {c: j for j, c in enumerate(preys)}
+    wins, decided, episodes = (np.zeros((len(predators), len(preys))) for _ in range(3))
+    for pred, prey, caught, safe, timeout, _pred_fell, _prey_fell, n in cells:
+        if pred in row and prey in col:
+            i, j = row[pred], col[prey]
+            wins[i, j] += caught
+            decided[i, j] += caught + safe + timeout
+            episodes[i, j] += n
+    return wins, decided, episodes
+
+
+def payoff_matrix(wins: np.ndarray, decided: np.ndarray, bt: BradleyTerry) -> np.ndarray:
+    """P(predator i beats prey j): the observed rate where the cell has decided games, the
+    Bradley-Terry prediction where it has none (so the Nash LP sees every pair)."""
+    predicted = 1.0 / (1.0 + np.exp(-(bt.predator[:, None] - bt.prey[None, :])))
+    return np.where(decided > 0, wins / np.maximum(decided, 1), predicted)

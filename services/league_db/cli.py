@@ -106,7 +106,9 @@ def main(args) -> int:
         return 0
     print(f"run {run} ({'via the league_db service' if origin == 'service' else 'read from the database file'})")
     if op == "standings":
-        print(_table(result, ["checkpoint_id", "role", "learner_step", "rating", "rating_se", "games", "wins",
+        for r in result:
+            r["rating ± se"] = None if r["rating"] is None else f"{r['rating']:+.2f} ± {r['rating_se']:.2f}"
+        print(_table(result, ["checkpoint_id", "role", "learner_step", "rating ± se", "elo", "games", "wins",
                               "losses", "falls", "win_rate", "nash_weight"]))
     elif op == "checkpoints":
         print(_table(result, ["id", "role", "learner_step", "env_steps", "parent_id", "size", "blob_sha256"]))

@@ -24,9 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from services.common import checkpoint
 from services.common import config as config_lib
 from services.common.config import EnvSection
-from services.learner import checkpoint, ppo
+from services.learner import ppo
 from sim import make_env
 from sim.networks import PolicyNetworks, policy_params
 from sim.outcome import Outcome

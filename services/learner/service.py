@@ -25,12 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from services.common import keys, wire
+from services.common import checkpoint, keys, wire
 from services.common.config import EnvSection, RunSection, load_toml
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
 from services.common.zenoh_session import ZenohConfig, open_session
-from services.learner import checkpoint, ppo
+from services.learner import ppo
 from sim import compact, observations
 from sim.env import ROLE_ONE_HOT
 from sim.networks import PolicyNetworks, policy_params

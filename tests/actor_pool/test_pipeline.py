@@ -46,6 +46,8 @@ workers = 1
 num_envs = 4
 horizon = 8
 max_truncated = 8
+assignment_rollouts = 2
+match_retry_s = 1.0
 [ppo]
 minibatches = 4
 """)
@@ -168,5 +170,63 @@ def test_garbage_on_every_subscribed_key_is_counted_and_nothing_dies(stack):
         time.sleep(0.5)
     else:
         pytest.fail(f"rejections not counted: {learners} {actors}\n{logs(stack)}")
+    for name, p in stack.procs.items():
+        assert p.poll() is None, f"{name} died\n{logs(stack)}"
+
+
+def test_the_pool_plays_the_league_opponent_that_matchmaking_names(stack):
+    """A stand-in matchmaker (the evaluator's queryable is tested in tests/evaluator): a garbage
+    reply first, then a frozen prey checkpoint for the predator and same-era for the prey."""
+    from services.common import codec
+    from services.common.league_client import LeagueClient
+
+    client = LeagueClient(stack.session, "t")
+    deadline = time.monotonic() + 300
+    while not client.checkpoints("prey"):
+        assert time.monotonic() < deadline, logs(stack)
+        time.sleep(0.5)
+    target = client.checkpoints("prey")[0]
+    answered = {"n": 0}
+
+    def on_match(role, query):
+        answered["n"] += 1
+        if answered["n"] == 1:
+            query.reply(keys.match("t", role), b"\x00 not msgpack")
+        elif role == "predator":
+            query.reply(keys.match("t", role), codec.ok({"role": role, "opponent": target["id"], "kind": "pfsp",
+                                                         "sha256": target["blob_sha256"]}))
+        else:
+            query.reply(keys.match("t", role), codec.ok({"role": role, "opponent": "latest", "kind": "same_era"}))
+
+    seen = []
+
+    def on_traj(sample):
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), expect_kind="trajectory")
+        except wire.WireError:
+            return
+        seen.append((msg.opponent_checkpoint, msg.meta.get("assignment")))
+
+    queryables = [stack.session.declare_queryable(keys.match("t", r), lambda q, r=r: on_match(r, q))
+                  for r in ("predator", "prey")]
+    spy = stack.session.declare_subscriber(keys.traj_any_actor("t", "predator"), on_traj)
+    try:
+        deadline = time.monotonic() + 300
+        while (target["id"], "pfsp") not in seen:
+            assert time.monotonic() < deadline, f"no trajectory against the league opponent: {seen[-5:]}\n{logs(stack)}"
+            time.sleep(0.5)
+        deadline = time.monotonic() + 120
+        while not [m for m in client.matches(limit=1000, source="training") if m["prey_ckpt"] == target["id"]
+                   and m["predator_ckpt"] != target["id"]]:
+            assert time.monotonic() < deadline, "no training result against the league opponent"
+            time.sleep(1.0)
+        _, actors = statuses_of(stack)
+        counters = actors[0]["counters"]
+        assert counters["assignments_league"] >= 1 and counters["opponents_fetched"] >= 1
+        assert actors[0]["rejected"].get("undecodable", 0) >= 1
+    finally:
+        spy.undeclare()
+        for q in queryables:
+            q.undeclare()
     for name, p in stack.procs.items():
         assert p.poll() is None, f"{name} died\n{logs(stack)}"

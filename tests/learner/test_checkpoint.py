@@ -4,7 +4,8 @@ import jax
 import numpy as np
 import pytest
 
-from services.learner import checkpoint, ppo
+from services.common import checkpoint
+from services.learner import ppo
 from sim.networks import PolicyNetworks
 
 
@@ -55,3 +56,21 @@ def test_not_a_checkpoint(tmp_path, learner):
     checkpoint.save(path, {"x": np.zeros(2)}, {})
     with pytest.raises(checkpoint.CheckpointError):
         checkpoint.load(path, state)
+
+
+def test_policy_params_come_out_of_a_blob_exactly_and_a_wrong_blob_is_refused(learner):
+    from sim.networks import policy_params
+
+    networks, state = learner
+    blob = checkpoint.to_bytes(state, {"role": "predator"})
+    template = policy_params(networks.init(jax.random.PRNGKey(5)))
+    got = checkpoint.policy_params_from_blob(template, blob)
+    want = policy_params(state.params)
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+    for a, b in zip(jax.tree_util.tree_leaves(want), jax.tree_util.tree_leaves(got)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.policy_params_from_blob(template, b"\x81\xa1x\x01")
+    other = policy_params(PolicyNetworks(actor_obs_size=6, critic_obs_size=7, action_size=3).init(jax.random.PRNGKey(0)))
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.policy_params_from_blob(other, blob)

@@ -1,5 +1,8 @@
 """Learner checkpoints: one flax-msgpack file (never pickle) plus its sha256.
 
+The learners write them; the actor pool and the evaluator read the acting part of league_db's
+copies (`policy_params_from_blob`), so the format lives here, beside the other shared contracts.
+
 A checkpoint holds params (actor, critic, both normalisers), optimiser state and counters, as a
 msgpack map `{"format", "metadata", "state"}`. It is written atomically (temp file, fsync,
 rename) with a `<file>.sha256` beside it; `load` recomputes the hash and refuses a file whose
@@ -50,6 +53,27 @@ def from_bytes(target: Any, data: bytes) -> tuple[Any, dict[str, Any]]:
         if np.shape(expected) != np.shape(got):
             raise CheckpointError(f"checkpoint leaf of shape {np.shape(got)} where {np.shape(expected)} was expected")
     return state, json.loads(raw["metadata"])
+
+
+def policy_params_from_blob(template: Any, data: bytes) -> Any:
+    """The acting part ({actor, actor_normalizer}) of a learner checkpoint's bytes, shaped like
+    `template` (a role's `sim.networks.policy_params`). Raises CheckpointError on any mismatch."""
+    try:
+        raw = flax.serialization.msgpack_restore(data)
+    except (msgpack.exceptions.ExtraData, ValueError, TypeError, KeyError) as err:
+        raise CheckpointError(f"not a pounce checkpoint: {err}") from err
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise CheckpointError(f"not a {FORMAT} blob")
+    try:
+        params = raw["state"]["params"]
+        wanted = {name: params[name] for name in template}
+        state = flax.serialization.from_state_dict(template, wanted)
+    except (ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(f"checkpoint does not hold policy params like the template: {err}") from err
+    for expected, got in zip(jax.tree_util.tree_leaves(template), jax.tree_util.tree_leaves(state)):
+        if np.shape(expected) != np.shape(got):
+            raise CheckpointError(f"checkpoint leaf of shape {np.shape(got)} where {np.shape(expected)} was expected")
+    return state
 
 
 def save(path: str | os.PathLike, state: Any, metadata: dict[str, Any]) -> str:

@@ -1,0 +1,398 @@
+"""The evaluator service: keeps filling the predator x prey matrix, rates the league, matchmakes.
+
+    pounce service evaluator --config deploy/profiles/local.toml
+
+Each round: list the league's checkpoints -> choose `cells_per_round` cells (schedule.py: new
+checkpoints first against a spread of the other role, then the cells that shrink rating
+uncertainty most) -> play `episodes_per_cell` episodes of every cell to their end in one batch
+(sim.rollout.make_match_runner: one compiled shape, fixed recorded seeds, deterministic or
+sampled actions) -> write `evaluation` results (result ids from the round and the cell, so a
+retry never double-counts) -> Bradley-Terry ratings with standard errors, online Elo and the
+Nash equilibrium of the matrix -> a ratings snapshot in league_db.
+
+Beside the loop, a matchmaking queryable per learning role (`pounce/@v1/<run>/match/<role>`)
+answers the actor pool with an opponent drawn from the profile's mix of same-era, PFSP and Nash
+(matchmaking.py), from a view of the league refreshed every `matchmaking.refresh_s`.
+
+A restart picks up where it left off: the matrix lives in league_db and the round counter and
+Elo ratings in `<state_dir>/state.json` (written atomically after every round).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import logging
+import os
+import pathlib
+import signal
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from services.common import codec, keys
+from services.common.config import EnvSection, RunSection, load_toml
+from services.common.files import write_atomic
+from services.common.zenoh_session import ZenohConfig
+from services.evaluator import matchmaking as mm
+from services.evaluator import ratings as rt
+from services.evaluator.schedule import CELL_CHOICES, choose_cells
+
+log = logging.getLogger("pounce.evaluator")
+ROLES = ("predator", "prey")
+OUTCOME_NAMES = {1: "caught", 2: "safe_zone", 3: "timeout", 4: "pred_fell", 5: "prey_fell"}
+ELO_START = 1000.0
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluatorConfig:
+    cells_per_round: int = 16
+    """Matrix cells played per round (one batch of cells_per_round x episodes_per_cell envs)."""
+    episodes_per_cell: int = 16
+    deterministic: bool = True
+    """Mean actions (true) or actions sampled from the policies (false)."""
+    spread: int = 4
+    """How many of the other role's checkpoints a new checkpoint plays first."""
+    cell_choice: str = "uncertainty"
+    """uncertainty: the cells whose games shrink rating variance most; fewest_games."""
+    seed: int = 0
+    elo_k: float = 16.0
+    steps_per_check: int = 10
+    """Env steps between the checks of whether every lane's episode has ended."""
+    idle_s: float = 2.0
+    """Wait between looks at the league while there is nothing to play."""
+    state_dir: str = "runs/{run}/evaluator"
+    params_cache: int = 64
+    """Checkpoints' policy params kept in memory (keyed by blob sha256)."""
+    max_rounds: int = 0
+    """Stop after this many rounds (0: run until stopped)."""
+
+    def __post_init__(self):
+        if self.cells_per_round < 1 or self.episodes_per_cell < 1:
+            raise ValueError("evaluator.cells_per_round and evaluator.episodes_per_cell must be >= 1")
+        if self.cell_choice not in CELL_CHOICES:
+            raise ValueError(f"evaluator.cell_choice must be one of {CELL_CHOICES}, got {self.cell_choice!r}")
+        if self.spread < 1 or self.steps_per_check < 1:
+            raise ValueError("evaluator.spread and evaluator.steps_per_check must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluatorFile:
+    run: RunSection = RunSection()
+    zenoh: ZenohConfig = ZenohConfig()
+    env: EnvSection = EnvSection()
+    evaluator: EvaluatorConfig = EvaluatorConfig()
+    matchmaking: mm.MatchmakingConfig = mm.MatchmakingConfig()
+
+
+def load_evaluator_file(path, overrides=None) -> EvaluatorFile:
+    return load_toml(EvaluatorFile, path, overrides, only=("run", "zenoh", "env", "evaluator", "matchmaking"))
+
+
+class ParamsCache:
+    """Policy params of league checkpoints, fetched once each and kept by blob sha256 (LRU)."""
+
+    def __init__(self, league, template, size: int):
+        self.league, self.template, self.size = league, template, size
+        self.items: collections.OrderedDict[str, Any] = collections.OrderedDict()
+
+    def get(self, checkpoint: dict[str, Any]):
+        from services.common.checkpoint import policy_params_from_blob
+
+        sha = checkpoint["blob_sha256"]
+        if sha in self.items:
+            self.items.move_to_end(sha)
+            return self.items[sha]
+        params = policy_params_from_blob(self.template, self.league.fetch_blob(checkpoint["id"]))
+        self.items[sha] = params
+        while len(self.items) > self.size:
+            self.items.popitem(last=False)
+        return params
+
+
+class Evaluator:
+    def __init__(self, file: EvaluatorFile):
+        import jax
+
+        from sim import make_env
+        from sim.networks import PolicyNetworks, policy_params
+        from sim.rollout import make_match_runner
+
+        self.jax, self.file, self.cfg = jax, file, file.evaluator
+        self.run = file.run.name
+        self.groups = self.cfg.cells_per_round
+        self.env = make_env(file.env.terrain, obs=file.env.obs, num_envs=self.groups * self.cfg.episodes_per_cell)
+        self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
+        self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
+        # Compiled ahead of time at start-up: one batch shape for every round, and the first
+        # round's timing is the round's, not the compiler's.
+        t0 = time.monotonic()
+        key = jax.random.PRNGKey(0)
+        stacked = jax.tree_util.tree_map(lambda x: np.stack([np.asarray(x)] * self.groups), self.template)
+        self.reset = jax.jit(self.env.reset)
+        self.runner = jax.jit(make_match_runner(
+            self.env, self.networks, self.groups, self.cfg.deterministic, self.cfg.steps_per_check,
+        )).lower({r: stacked for r in ROLES}, jax.eval_shape(self.reset, key), key).compile()
+        self.reset(key)  # compiles reset too
+        self.compile_s = time.monotonic() - t0
+        log.info("evaluator compiled for %d envs in %.1f s", self.env.num_envs, self.compile_s)
+        self.cache: ParamsCache | None = None
+        self.state_path = pathlib.Path(self.cfg.state_dir.format(run=self.run)) / "state.json"
+        self.round, self.elo = self._load_state()
+        self.stop = threading.Event()
+        self.lock = threading.Lock()
+        self.view: dict[str, Any] = {"checkpoints": {r: [] for r in ROLES}, "cells": [], "nash": {}}
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self.bad_checkpoints: set[str] = set()
+        self.counters = collections.Counter()
+        self.last_round: dict[str, Any] = {}
+
+    # --- persistence ---
+
+    def _load_state(self) -> tuple[int, dict[str, float]]:
+        if not self.state_path.is_file():
+            return 0, {}
+        try:
+            state = json.loads(self.state_path.read_text())
+            return int(state["round"]), {k: float(v) for k, v in state["elo"].items()}
+        except (ValueError, KeyError, TypeError) as err:
+            raise RuntimeError(f"{self.state_path} is unreadable ({err}); move it away to start over") from err
+
+    def _save_state(self):
+        write_atomic(self.state_path, json.dumps({"round": self.round, "elo": self.elo}, sort_keys=True).encode())
+
+    def connect(self, league):
+        """Attaches the league_db client the rounds read and write through."""
+        self.cache = ParamsCache(league, self.template, self.cfg.params_cache)
+
+    # --- one round ---
+
+    def play_round(self, league) -> dict[str, Any] | None:
+        """Plays one round; -> a summary, or None when the league has nothing to play yet."""
+        jax = self.jax
+        checkpoints = league.checkpoints()
+        by_role = {r: [c for c in checkpoints if c["role"] == r and c["id"] not in self.bad_checkpoints]
+                   for r in ROLES}
+        if not by_role["predator"] or not by_role["prey"]:
+            return None
+        predators = [c["id"] for c in by_role["predator"]]
+        preys = [c["id"] for c in by_role["prey"]]
+        matrix = league.matrix(source="evaluation")
+        wins, decided, episodes = rt.matrix_counts(predators, preys, matrix["cells"])
+        bt = rt.bradley_terry(wins, decided) if decided.sum() else None
+        cells = choose_cells(episodes, self.groups, self.cfg.episodes_per_cell, self.cfg.spread, bt,
+                             self.cfg.cell_choice)
+        try:
+            params = self._stack_params(cells, by_role)
+        except _BadCheckpoint as err:
+            log.error("skipping checkpoint %s: %s", err.checkpoint_id, err)
+            self.bad_checkpoints.add(err.checkpoint_id)
+            self.counters["bad_checkpoints"] += 1
+            return self.play_round(league)
+
+        t0 = time.monotonic()
+        seeds = [self.cfg.seed, self.round]
+        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), self.round)
+        reset_key, run_key = jax.random.split(key)
+        _, res = self.runner(params, self.reset(reset_key), run_key)
+        res = jax.device_get(res)
+        seconds = time.monotonic() - t0
+
+        results = self._results(cells, predators, preys, res, seeds)
+        league.report_results(results)
+        self._ensure_elo(by_role)
+        for r in results:  # the local copy of the matrix, for this round's ratings
+            i, j = predators.index(r["predator_ckpt"]), preys.index(r["prey_ckpt"])
+            wins[i, j] += r["caught"]
+            decided[i, j] += r["caught"] + r["safe_zone"] + r["timeout"]
+            episodes[i, j] += r["episodes"]
+            self._update_elo(r)
+        bt = rt.bradley_terry(wins, decided)
+        nash = rt.nash(rt.payoff_matrix(wins, decided, bt))
+        league.write_ratings(
+            [{"checkpoint_id": c, "rating": float(bt.predator[i]), "rating_se": float(bt.predator_se[i]),
+              "elo": self.elo[c], "nash_weight": float(nash.predator[i])} for i, c in enumerate(predators)]
+            + [{"checkpoint_id": c, "rating": float(bt.prey[j]), "rating_se": float(bt.prey_se[j]),
+                "elo": self.elo[c], "nash_weight": float(nash.prey[j])} for j, c in enumerate(preys)]
+        )
+        with self.lock:
+            self.view["nash"] = {"predator": dict(zip(predators, map(float, nash.predator))),
+                                 "prey": dict(zip(preys, map(float, nash.prey)))}
+        self.round += 1
+        self._save_state()
+        steps = int(np.max(res.length)) * self.env.num_envs
+        summary = {"round": self.round, "cells": len(cells), "episodes": len(cells) * self.cfg.episodes_per_cell,
+                   "seconds": seconds, "env_steps_per_s": steps / seconds, "nash_value": nash.value,
+                   "mean_episode_steps": float(np.mean(res.length))}
+        self.counters["rounds"] += 1
+        self.counters["episodes"] += summary["episodes"]
+        self.counters["results_written"] += len(results)
+        self.last_round = summary
+        log.info("round %d: %d cells x %d episodes in %.1f s (%.0f env-steps/s, mean episode %.0f steps), "
+                 "Nash value %.3f over %d x %d checkpoints", self.round, len(cells), self.cfg.episodes_per_cell,
+                 seconds, summary["env_steps_per_s"], summary["mean_episode_steps"], nash.value,
+                 len(predators), len(preys))
+        return summary
+
+    def _stack_params(self, cells, by_role):
+        """Params with a leading [groups] axis; unused groups repeat the first cell."""
+        from services.common.checkpoint import CheckpointError
+        from services.common.league_client import LeagueError
+
+        padded = list(cells) + [cells[0]] * (self.groups - len(cells))
+        per_role = {}
+        for role, column in (("predator", 0), ("prey", 1)):
+            leaves = []
+            for cell in padded:
+                ckpt = by_role[role][cell[column]]
+                try:
+                    leaves.append(self.cache.get(ckpt))
+                except (CheckpointError, LeagueError) as err:
+                    raise _BadCheckpoint(ckpt["id"], str(err)) from err
+            per_role[role] = self.jax.tree_util.tree_map(lambda *x: np.stack(x), *leaves)
+        return per_role
+
+    def _results(self, cells, predators, preys, res, seeds):
+        E = self.cfg.episodes_per_cell
+        out = []
+        for g, (i, j) in enumerate(cells):
+            lanes = slice(g * E, (g + 1) * E)
+            outcome, length, finished = res.outcome[lanes], res.length[lanes], res.finished[lanes]
+            counts = {name: int(np.sum(finished & (outcome == code))) for code, name in OUTCOME_NAMES.items()}
+            caught = finished & (outcome == 1)
+            out.append({
+                "result_id": f"eval:{self.run}:r{self.round}:{predators[i]}:{preys[j]}",
+                "predator_ckpt": predators[i], "prey_ckpt": preys[j], **counts, "episodes": sum(counts.values()),
+                "mean_time_to_capture": float(np.mean(length[caught]) * self.env.ctrl_dt_s) if caught.any() else None,
+                "source": "evaluation", "seeds": [*seeds, g], "sim_version": _sim_version(),
+            })
+        return out
+
+    def _ensure_elo(self, by_role):
+        for role in ROLES:  # oldest first, so a parent is rated before its child
+            for c in by_role[role]:
+                if c["id"] not in self.elo:  # a new checkpoint starts from its parent's rating
+                    self.elo[c["id"]] = self.elo.get(c.get("parent_id") or "", ELO_START)
+
+    def _update_elo(self, result):
+        pred, prey = self.elo[result["predator_ckpt"]], self.elo[result["prey_ckpt"]]
+        for won, n in ((1.0, result["caught"]), (0.0, result["safe_zone"] + result["timeout"])):
+            for _ in range(n):
+                pred, prey = rt.elo_update(pred, prey, won, self.cfg.elo_k)
+        self.elo[result["predator_ckpt"]], self.elo[result["prey_ckpt"]] = pred, prey
+
+    # --- matchmaking ---
+
+    def refresh_view(self, league):
+        checkpoints = league.checkpoints()
+        cells = league.matrix()["cells"]  # training and evaluation results
+        with self.lock:
+            self.view["checkpoints"] = {r: [c for c in checkpoints if c["role"] == r] for r in ROLES}
+            self.view["cells"] = cells
+
+    def assignment(self, role: str) -> dict[str, Any]:
+        other = "prey" if role == "predator" else "predator"
+        with self.lock:
+            own = [c["id"] for c in self.view["checkpoints"][role]]
+            theirs = {c["id"]: c for c in self.view["checkpoints"][other] if c["id"] not in self.bad_checkpoints}
+            cells, nash = self.view["cells"], self.view["nash"].get(other)
+        dist = mm.opponent_distribution(role, own, list(theirs), cells, nash, self.file.matchmaking)
+        pick = dict(mm.sample(dist, self.rng))
+        if pick["opponent"] != mm.LATEST:
+            pick["sha256"] = theirs[pick["opponent"]]["blob_sha256"]
+        pick["role"] = role
+        return pick
+
+    def on_match_query(self, role: str, query):
+        try:
+            if query.payload is not None:
+                codec.decode(query.payload.to_bytes(), max_bytes=4096)  # optional {actor_id}; must be valid
+            pick = self.assignment(role)
+            self.counters[f"match/{role}/{pick['kind']}"] += 1
+            query.reply(keys.match(self.run, role), codec.ok(pick))
+        except codec.BadMessage as err:
+            self.counters[f"rejected/{err.kind}"] += 1
+            query.reply_err(codec.error(str(err), err.kind))
+        except Exception as err:  # a query must never take the evaluator down
+            log.exception("match query failed")
+            self.counters["rejected/internal"] += 1
+            query.reply_err(codec.error(f"match failed: {err}", "internal"))
+
+    def status(self):
+        return {"service": "evaluator", "round": self.round, "counters": dict(self.counters),
+                "last_round": self.last_round, "bad_checkpoints": sorted(self.bad_checkpoints)}
+
+    # --- the loop ---
+
+    def serve(self):
+        from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
+        from services.common.plumbing import declare_status
+        from services.common.zenoh_session import open_session
+
+        instance = str(os.getpid())
+        with open_session(self.file.zenoh) as session:
+            league = LeagueClient(session, self.run, timeout_s=30.0)
+            self.connect(league)
+            match_queryables = [session.declare_queryable(keys.match(self.run, role),
+                                                          lambda q, role=role: self.on_match_query(role, q))
+                                for role in ROLES]
+            status = declare_status(session, keys.status(self.run, "evaluator", instance), self.status)
+            token = session.liveliness().declare_token(keys.alive(self.run, "evaluator", instance))
+            refresher = threading.Thread(target=self._refresh_loop, args=(league,), daemon=True)
+            refresher.start()
+            log.info("evaluator serving run %s from round %d (%d envs per round)", self.run, self.round,
+                     self.env.num_envs)
+            try:
+                while not self.stop.is_set():
+                    if self.cfg.max_rounds and self.counters["rounds"] >= self.cfg.max_rounds:
+                        break
+                    try:
+                        summary = self.play_round(league)
+                    except (LeagueError, LeagueUnavailable) as err:
+                        log.warning("league_db request failed (retrying): %s", err)
+                        self.counters["league_errors"] += 1
+                        summary = None
+                    if summary is None:
+                        self.stop.wait(self.cfg.idle_s)
+            finally:
+                self.stop.set()
+                refresher.join(timeout=10)
+                for entity in (token, status, *match_queryables):
+                    entity.undeclare()
+        log.info("evaluator stopped: %s", json.dumps(self.status()))
+
+    def _refresh_loop(self, league):
+        from services.common.league_client import LeagueError, LeagueUnavailable
+
+        while not self.stop.is_set():
+            try:
+                self.refresh_view(league)
+            except (LeagueError, LeagueUnavailable) as err:
+                log.warning("matchmaking refresh failed: %s", err)
+            self.stop.wait(self.file.matchmaking.refresh_s)
+
+
+class _BadCheckpoint(RuntimeError):
+    def __init__(self, checkpoint_id: str, message: str):
+        super().__init__(message)
+        self.checkpoint_id = checkpoint_id
+
+
+def _sim_version() -> str:
+    from sim import SIM_VERSION
+
+    return SIM_VERSION
+
+
+def main(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    file = load_evaluator_file(args.config, {"run.name": getattr(args, "run", None),
+                                             "evaluator.max_rounds": getattr(args, "rounds", None)})
+    evaluator = Evaluator(file)
+    signal.signal(signal.SIGTERM, lambda *_: evaluator.stop.set())
+    signal.signal(signal.SIGINT, lambda *_: evaluator.stop.set())
+    evaluator.serve()
+    return 0

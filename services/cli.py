@@ -116,6 +116,12 @@ def _service_evaluator(args) -> int:
     return service.main(args)
 
 
+def _service_router(args) -> int:
+    from services.common import zenoh_session
+
+    return zenoh_session.router_main(args)
+
+
 DEFAULT_PROFILE = "deploy/profiles/local.toml"
 
 
@@ -176,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     worker.add_argument("--run")
     worker.add_argument("--index", type=int, default=0)
     worker.set_defaults(handler=_service_actor_worker)
+    router = service_sub.add_parser("router", help="this host's Zenoh router (several hosts)")
+    router.add_argument("--config", default=DEFAULT_PROFILE)
+    router.set_defaults(handler=_service_router)
     evaluator = service_sub.add_parser("evaluator", help="fills the win-rate matrix, rates, matchmakes")
     evaluator.add_argument("--config", default=DEFAULT_PROFILE)
     evaluator.add_argument("--run")

@@ -2,7 +2,14 @@
 
 On one machine the league_db process is the router (`mode = "router"`, listening on the hub
 endpoint) and every other process is a peer that connects to it. On several hosts each host runs
-a router and routers connect to each other (the multihost profile fills `connect`).
+a router (league_db on its host, `pounce service router` on the others), routers connect to each
+other, and every other process is a client of its host's router.
+
+Credentials (several hosts): with `tls_root_ca`, `tls_certificate` and `tls_private_key` set,
+links are mutual TLS (`tls/host:port` endpoints): a process without a certificate from that CA
+cannot connect (a peer still *opens* its session, but nothing it publishes arrives). With
+`acl_common_names`, routers also enforce Zenoh access control: only certificates with one of
+those common names may publish, subscribe or query under `pounce/**`.
 """
 
 from __future__ import annotations
@@ -11,6 +18,8 @@ import dataclasses
 import json
 
 import zenoh
+
+from services.common.config import RunSection, load_toml
 
 HUB_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -23,14 +32,41 @@ class ZenohConfig:
     """Endpoints dialled at start (the hub router on one machine)."""
     listen: tuple[str, ...] = ()
     """Endpoints this session listens on (the router: the hub endpoint)."""
+    tls_root_ca: str = ""
+    """CA certificate (PEM) that signs every member's certificate; enables mutual TLS."""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+    """This process's certificate and key (PEM), used both to listen and to connect."""
+    acl_common_names: tuple[str, ...] = ()
+    """Routers only: certificate common names allowed under pounce/** (empty: no access control)."""
 
     def __post_init__(self):
         if self.mode not in ("peer", "router", "client"):
             raise ValueError(f"zenoh.mode must be peer, router or client, got {self.mode!r}")
+        tls = (self.tls_root_ca, self.tls_certificate, self.tls_private_key)
+        if any(tls) and not all(tls):
+            raise ValueError("zenoh: tls_root_ca, tls_certificate and tls_private_key go together")
+        if self.acl_common_names and not self.tls_root_ca:
+            raise ValueError("zenoh.acl_common_names needs TLS (names come from the certificates)")
+
+    @property
+    def tls(self) -> bool:
+        return bool(self.tls_root_ca)
+
+    def as_router(self, listen: tuple[str, ...], connect: tuple[str, ...]) -> ZenohConfig:
+        """This config's credentials on a router listening on `listen`, dialling `connect`."""
+        return dataclasses.replace(self, mode="router", listen=tuple(listen), connect=tuple(connect))
+
+    def as_client(self, connect: tuple[str, ...]) -> ZenohConfig:
+        return dataclasses.replace(self, mode="client", listen=(), connect=tuple(connect))
 
 
 def router_config(endpoint: str = HUB_ENDPOINT) -> ZenohConfig:
     return ZenohConfig(mode="router", connect=(), listen=(endpoint,))
+
+
+_ACL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 
 
 def build_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -40,7 +76,23 @@ def build_config(cfg: ZenohConfig) -> zenoh.Config:
     # Peers listen on a free loopback port (never 0.0.0.0); the router on its hub endpoint;
     # clients do not listen.
     if cfg.mode != "client":
-        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen) or ["tcp/127.0.0.1:0"]))
+        default = "tls/127.0.0.1:0" if cfg.tls else "tcp/127.0.0.1:0"  # never a plain listener beside TLS
+        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen) or [default]))
+    if cfg.tls:
+        conf.insert_json5("transport/link/tls", json.dumps({
+            "root_ca_certificate": cfg.tls_root_ca, "enable_mtls": True,
+            "listen_certificate": cfg.tls_certificate, "listen_private_key": cfg.tls_private_key,
+            "connect_certificate": cfg.tls_certificate, "connect_private_key": cfg.tls_private_key,
+        }))
+    if cfg.acl_common_names and cfg.mode == "router":
+        conf.insert_json5("access_control", json.dumps({
+            "enabled": True, "default_permission": "deny",
+            "rules": [{"id": "pounce", "messages": _ACL_MESSAGES, "flows": ["egress", "ingress"],
+                       # `**` never matches a verbatim chunk like `@v1`: name it
+                       "permission": "allow", "key_exprs": ["pounce/**", "pounce/@v1/**"]}],
+            "subjects": [{"id": "members", "cert_common_names": list(cfg.acl_common_names)}],
+            "policies": [{"rules": ["pounce"], "subjects": ["members"]}],
+        }))
     conf.insert_json5("scouting/multicast/enabled", "false")
     # Gossip through the router is how peers learn of each other (multicast is off); without it
     # peers connected to the same router exchange nothing (seen with eclipse-zenoh 1.10.2).
@@ -50,3 +102,51 @@ def build_config(cfg: ZenohConfig) -> zenoh.Config:
 
 def open_session(cfg: ZenohConfig) -> zenoh.Session:
     return zenoh.open(build_config(cfg))
+
+
+@dataclasses.dataclass(frozen=True)
+class RouterSection:
+    """[router] of a host that has no league_db: its own router, linked to the others."""
+
+    listen: tuple[str, ...] = (HUB_ENDPOINT,)
+    connect: tuple[str, ...] = ()
+
+
+def serve_router(zenoh_cfg: ZenohConfig, router: RouterSection, stop) -> None:
+    """Runs a router session (credentials from `zenoh_cfg`) until `stop` is set."""
+    session = open_session(zenoh_cfg.as_router(router.listen, router.connect))
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+
+
+@dataclasses.dataclass(frozen=True)
+class ZenohFile:
+    """Just [zenoh] of a profile (tools that only talk: deploy/status)."""
+
+    zenoh: ZenohConfig = ZenohConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class RouterFile:
+    run: RunSection = RunSection()
+    zenoh: ZenohConfig = ZenohConfig()
+    router: RouterSection = RouterSection()
+
+
+def router_main(args) -> int:
+    """`pounce service router --config FILE`: this host's router, until SIGTERM."""
+    import logging
+    import signal
+    import threading
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")
+    file = load_toml(RouterFile, args.config, only=("run", "zenoh", "router"))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    logging.info("router listening on %s, linked to %s", list(file.router.listen), list(file.router.connect))
+    serve_router(file.zenoh, file.router, stop)
+    return 0

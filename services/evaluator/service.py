@@ -127,18 +127,11 @@ class Evaluator:
         self.env = make_env(file.env.terrain, obs=file.env.obs, num_envs=self.groups * self.cfg.episodes_per_cell)
         self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
-        # Compiled ahead of time at start-up: one batch shape for every round, and the first
-        # round's timing is the round's, not the compiler's.
-        t0 = time.monotonic()
-        key = jax.random.PRNGKey(0)
-        stacked = jax.tree_util.tree_map(lambda x: np.stack([np.asarray(x)] * self.groups), self.template)
         self.reset = jax.jit(self.env.reset)
-        self.runner = jax.jit(make_match_runner(
-            self.env, self.networks, self.groups, self.cfg.deterministic, self.cfg.steps_per_check,
-        )).lower({r: stacked for r in ROLES}, jax.eval_shape(self.reset, key), key).compile()
-        self.reset(key)  # compiles reset too
-        self.compile_s = time.monotonic() - t0
-        log.info("evaluator compiled for %d envs in %.1f s", self.env.num_envs, self.compile_s)
+        self._make_runner = lambda: jax.jit(make_match_runner(
+            self.env, self.networks, self.groups, self.cfg.deterministic, self.cfg.steps_per_check))
+        self.runner = None
+        self.compile_s = None
         self.cache: ParamsCache | None = None
         self.state_path = pathlib.Path(self.cfg.state_dir.format(run=self.run)) / "state.json"
         self.round, self.elo = self._load_state()
@@ -164,6 +157,19 @@ class Evaluator:
     def _save_state(self):
         write_atomic(self.state_path, json.dumps({"round": self.round, "elo": self.elo}, sort_keys=True).encode())
 
+    def compile(self):
+        """Ahead of time: one batch shape for every round, and the first round's timing is the
+        round's, not the compiler's. `serve` calls it after its status queryable is up."""
+        jax = self.jax
+        t0 = time.monotonic()
+        key = jax.random.PRNGKey(0)
+        stacked = jax.tree_util.tree_map(lambda x: np.stack([np.asarray(x)] * self.groups), self.template)
+        self.runner = self._make_runner().lower({r: stacked for r in ROLES}, jax.eval_shape(self.reset, key),
+                                                key).compile()
+        self.reset(key)  # compiles reset too
+        self.compile_s = time.monotonic() - t0
+        log.info("evaluator compiled for %d envs in %.1f s", self.env.num_envs, self.compile_s)
+
     def connect(self, league):
         """Attaches the league_db client the rounds read and write through."""
         self.cache = ParamsCache(league, self.template, self.cfg.params_cache)
@@ -173,6 +179,8 @@ class Evaluator:
     def play_round(self, league) -> dict[str, Any] | None:
         """Plays one round; -> a summary, or None when the league has nothing to play yet."""
         jax = self.jax
+        if self.runner is None:
+            self.compile()
         checkpoints = league.checkpoints()
         by_role = {r: [c for c in checkpoints if c["role"] == r and c["id"] not in self.bad_checkpoints]
                    for r in ROLES}
@@ -322,7 +330,8 @@ class Evaluator:
             query.reply_err(codec.error(f"match failed: {err}", "internal"))
 
     def status(self):
-        return {"service": "evaluator", "round": self.round, "counters": dict(self.counters),
+        return {"service": "evaluator", "round": self.round, "compiled": self.runner is not None,
+                "counters": dict(self.counters),
                 "last_round": self.last_round, "bad_checkpoints": sorted(self.bad_checkpoints)}
 
     # --- the loop ---
@@ -345,6 +354,7 @@ class Evaluator:
             refresher.start()
             log.info("evaluator serving run %s from round %d (%d envs per round)", self.run, self.round,
                      self.env.num_envs)
+            self.compile()
             try:
                 while not self.stop.is_set():
                     if self.cfg.max_rounds and self.counters["rounds"] >= self.cfg.max_rounds:

@@ -15,12 +15,14 @@ from services.league_db.service import load_service_file
 
 def _via_service(cfg, run: str, op: str, body: dict[str, Any]):
     from services.common.league_client import LeagueClient, LeagueUnavailable
-    from services.common.zenoh_session import ZenohConfig, open_session
+    from services.common.zenoh_session import open_session
 
     import zenoh
 
     try:
-        session = open_session(ZenohConfig(mode="client", connect=(cfg.league_db.endpoint,)))
+        # a client of this host's router (the hub on one machine), with the profile's credentials
+        connect = cfg.zenoh.connect if cfg.zenoh.mode == "client" else (cfg.league_db.endpoint,)
+        session = open_session(cfg.zenoh.as_client(connect))
     except zenoh.ZError:  # no router listening: no service runs
         return None
     try:

@@ -26,7 +26,7 @@ import zenoh
 from services.common import codec, keys
 from services.common.config import RunSection, load_toml
 from services.common.plumbing import Rejections
-from services.common.zenoh_session import ZenohConfig, open_session, router_config
+from services.common.zenoh_session import ZenohConfig, open_session
 from services.league_db.store import LeagueStore, RequestError
 
 log = logging.getLogger("pounce.league_db")
@@ -56,15 +56,18 @@ class ServiceFile:
 
     run: RunSection = RunSection()
     league_db: LeagueDbConfig = LeagueDbConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    """Only its credentials are used: league_db is a router on league_db.endpoint."""
 
 
 def load_service_file(path, overrides=None) -> ServiceFile:
-    return load_toml(ServiceFile, path, overrides, only=("run", "league_db"))
+    return load_toml(ServiceFile, path, overrides, only=("run", "league_db", "zenoh"))
 
 
 class LeagueDbService:
-    def __init__(self, cfg: LeagueDbConfig, instance: str = "0"):
+    def __init__(self, cfg: LeagueDbConfig, instance: str = "0", zenoh_cfg: ZenohConfig = ZenohConfig()):
         self.cfg = cfg
+        self.zenoh = zenoh_cfg
         self.instance = instance
         self.rejected = Rejections("league_db")
         self.handled: dict[str, int] = {}
@@ -173,8 +176,7 @@ class LeagueDbService:
     # --- lifecycle ---
 
     def serve(self, on_ready=None):
-        zcfg = router_config(self.cfg.endpoint)
-        zcfg = ZenohConfig(mode=zcfg.mode, connect=self.cfg.connect, listen=zcfg.listen)
+        zcfg = self.zenoh.as_router(listen=(self.cfg.endpoint,), connect=self.cfg.connect)
         self.worker.start()
         self.ready.wait()
         session = open_session(zcfg)
@@ -205,12 +207,12 @@ class LeagueDbService:
 
 def main(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    cfg = load_service_file(args.config, {
+    file = load_service_file(args.config, {
         "league_db.db_url": getattr(args, "db_url", None),
         "league_db.endpoint": getattr(args, "endpoint", None),
         "league_db.blob_dir": getattr(args, "blob_dir", None),
-    }).league_db
-    service = LeagueDbService(cfg, instance=str(os.getpid()))
+    })
+    service = LeagueDbService(file.league_db, instance=str(os.getpid()), zenoh_cfg=file.zenoh)
     signal.signal(signal.SIGTERM, service.stop)
     signal.signal(signal.SIGINT, service.stop)
     ready_file = getattr(args, "ready_file", None)

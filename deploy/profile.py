@@ -1,0 +1,244 @@
+"""Run profiles: one TOML file holds every service's sections plus [deploy].
+
+    python -m deploy.profile deploy/profiles/local.toml      # validates; exit 2 with the error
+
+`DeployConfig` (what the supervisor needs) is light: reading it imports no JAX. `check` builds
+the whole profile with every service's own config classes (which import JAX), so a wrong key or
+value anywhere is reported, with its dotted path, before any process starts; the supervisor
+runs it in a child process so the supervisor itself never imports JAX or Zenoh and can start
+(fork + exec) its children safely.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+import tempfile
+import tomllib
+
+from services.common.config import ConfigError, RunSection, from_mapping, load_toml
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+PROFILES = ROOT / "deploy" / "profiles"
+SERVICES = ("league_db", "router", "learner_predator", "learner_prey", "actor_pool", "evaluator", "dashboard")
+DEFAULT_SERVICES = ("league_db", "learner_predator", "learner_prey", "actor_pool", "evaluator")
+START_ORDER = {name: k for k, name in enumerate(SERVICES)}  # the hub first; stopped in reverse
+
+
+def _kind(service: str) -> str:
+    return "learner" if service.startswith("learner_") else service
+
+
+@dataclasses.dataclass(frozen=True)
+class MemoryFractions:
+    """XLA_PYTHON_CLIENT_MEM_FRACTION per service kind (0: JAX's default); the two learners
+    share `learner`, the actor pool's workers inherit `actor_pool` (each worker gets it)."""
+
+    league_db: float = 0.0
+    router: float = 0.0
+    learner: float = 0.0
+    actor_pool: float = 0.0
+    evaluator: float = 0.0
+    dashboard: float = 0.0
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            if not 0.0 <= getattr(self, field.name) <= 1.0:
+                raise ValueError(f"memory_fraction.{field.name} must be in [0, 1]")
+
+    def of(self, service: str) -> float:
+        return getattr(self, _kind(service))
+
+
+@dataclasses.dataclass(frozen=True)
+class Devices:
+    """CUDA_VISIBLE_DEVICES per service kind ("": every card visible), e.g. learner = "1"."""
+
+    league_db: str = ""
+    router: str = ""
+    learner: str = ""
+    actor_pool: str = ""
+    evaluator: str = ""
+    dashboard: str = ""
+
+    def of(self, service: str) -> str:
+        return getattr(self, _kind(service))
+
+
+@dataclasses.dataclass(frozen=True)
+class DeployConfig:
+    services: tuple[str, ...] = DEFAULT_SERVICES
+    """What `deploy/up` starts on this host (the hub, league_db or router, always first)."""
+    platform: str = "cpu"
+    """cpu | gpu: JAX_PLATFORMS of every JAX process."""
+    run_dir: str = "runs/{run}"
+    """Run file and logs (relative paths are under the repository; {host} is the --host name)."""
+    compilation_cache: str = ".jax_cache"
+    """JAX's persistent compilation cache: restarts skip the compiles."""
+    backoff_initial_s: float = 0.5
+    backoff_max_s: float = 10.0
+    stable_after_s: float = 30.0
+    """A process that ran this long before it died restarts after backoff_initial_s again."""
+    stop_timeout_s: float = 30.0
+    """SIGTERM, then this long, then SIGKILL."""
+    status_every_s: float = 60.0
+    """How often `up` prints its one-line summary."""
+    memory_fraction: MemoryFractions = MemoryFractions()
+    devices: Devices = Devices()
+
+    def __post_init__(self):
+        unknown = [s for s in self.services if s not in SERVICES]
+        if unknown:
+            raise ValueError(f"deploy.services: unknown service {unknown[0]!r} (known: {', '.join(SERVICES)})")
+        if len(set(self.services)) != len(self.services):
+            raise ValueError("deploy.services lists a service twice")
+        if self.platform not in ("cpu", "gpu"):
+            raise ValueError(f"deploy.platform must be cpu or gpu, got {self.platform!r}")
+        if not 0 < self.backoff_initial_s <= self.backoff_max_s:
+            raise ValueError("deploy: need 0 < backoff_initial_s <= backoff_max_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class DeploySections:
+    run: RunSection = RunSection()
+    deploy: DeployConfig = DeployConfig()
+    host: str = ""
+
+
+def resolve(profile: str) -> pathlib.Path:
+    """`local` -> deploy/profiles/local.toml; anything else is a path."""
+    named = PROFILES / f"{profile}.toml"
+    if "/" not in profile and not profile.endswith(".toml"):
+        if not named.is_file():
+            known = ", ".join(sorted(p.stem for p in PROFILES.glob("*.toml")))
+            raise ConfigError(f"no profile named {profile!r} (known: {known}; or give a file path)")
+        return named
+    path = pathlib.Path(profile)
+    if not path.is_file():
+        raise ConfigError(f"profile {path} does not exist")
+    return path.resolve()
+
+
+def read_profile(path: pathlib.Path, host: str | None = None) -> dict:
+    """The profile as a mapping; with [hosts.<name>] tables, `host`'s table merged over the rest
+    (a host table is a partial profile: its own services, router and Zenoh endpoints)."""
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: {err}") from err
+    hosts = raw.pop("hosts", None)
+    if hosts is None:
+        if host:
+            raise ConfigError(f"{path} has no [hosts] tables, so --host {host} means nothing")
+        return raw
+    if not isinstance(hosts, dict) or not all(isinstance(v, dict) for v in hosts.values()):
+        raise ConfigError("hosts: expected tables [hosts.<name>]")
+    if not host:
+        raise ConfigError(f"{path} describes several hosts: pass --host, one of {', '.join(sorted(hosts))}")
+    if host not in hosts:
+        raise ConfigError(f"no host {host!r} in {path} (known: {', '.join(sorted(hosts))})")
+    return _merge(raw, hosts[host])
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def dump_toml(mapping: dict) -> str:
+    """TOML for a profile mapping (tables, strings, numbers, booleans, lists of those): the
+    standard library reads TOML but does not write it, and this is all a profile needs."""
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a valid TOML basic string
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise ConfigError(f"cannot write {type(v).__name__} to a profile")
+
+    lines: list[str] = []
+
+    def table(prefix: str, t: dict):
+        scalars = {k: v for k, v in t.items() if not isinstance(v, dict)}
+        if prefix and (scalars or not t):
+            lines.append(f"[{prefix}]")
+        lines.extend(f"{k} = {value(v)}" for k, v in scalars.items())
+        for k, v in t.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{k}" if prefix else k, v)
+
+    table("", mapping)
+    return "\n".join(lines) + "\n"
+
+
+def load_deploy(mapping: dict, run: str | None = None, host: str | None = None) -> DeploySections:
+    sections = {k: mapping[k] for k in ("run", "deploy") if k in mapping}
+    if run:
+        sections["run"] = {**sections.get("run", {}), "name": run}
+    out = from_mapping(DeploySections, sections)
+    return dataclasses.replace(out, host=host or "")
+
+
+def run_dir(sections: DeploySections) -> pathlib.Path:
+    d = pathlib.Path(sections.deploy.run_dir.format(run=sections.run.name, host=sections.host or "local"))
+    return d if d.is_absolute() else ROOT / d
+
+
+def check(path: pathlib.Path) -> None:
+    """Builds every section with its owner's config class; raises ConfigError on anything wrong."""
+    from services.common.zenoh_session import RouterSection, ZenohConfig
+    from services.common.config import EnvSection
+    from services.actor_pool.service import ActorPoolConfig
+    from services.evaluator.matchmaking import MatchmakingConfig
+    from services.evaluator.service import EvaluatorConfig
+    from services.league_db.service import LeagueDbConfig
+    from services.learner.ppo import PPOConfig
+    from services.learner.service import LearnerServiceConfig
+
+    sections = {"run": RunSection, "zenoh": ZenohConfig, "env": EnvSection, "league_db": LeagueDbConfig,
+                "learner": LearnerServiceConfig, "ppo": PPOConfig, "actor_pool": ActorPoolConfig,
+                "evaluator": EvaluatorConfig, "matchmaking": MatchmakingConfig, "deploy": DeployConfig,
+                "router": RouterSection}
+    # made with real (not string) annotations, so the loader's type hints resolve
+    Profile = dataclasses.make_dataclass(
+        "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
+        frozen=True)
+    load_toml(Profile, path)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m deploy.profile", description="validate a run profile")
+    parser.add_argument("profile", help="local | gpu | multihost | a TOML file")
+    parser.add_argument("--host", help="for a profile with [hosts.<name>] tables: check this host's view")
+    args = parser.parse_args(argv)
+    host = args.host
+    try:
+        path = resolve(args.profile)
+        raw = tomllib.loads(path.read_text())
+        hosts = [args.host] if args.host else sorted(raw.get("hosts", {})) or [None]
+        for host in hosts:
+            mapping = read_profile(path, host)
+            with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
+                f.write(dump_toml(mapping))
+            try:
+                check(pathlib.Path(f.name))
+            finally:
+                pathlib.Path(f.name).unlink()
+    except (ConfigError, tomllib.TOMLDecodeError) as err:
+        print(f"profile error{f' (host {host})' if host else ''}: {err}", file=sys.stderr)
+        return 2
+    print(f"profile {path}: ok" + (f" (hosts: {', '.join(h for h in hosts if h)})" if hosts != [None] else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -2,6 +2,7 @@
 
     python3 benchmarks/evaluator.py --checkpoints 10 --episodes 64 --cells-per-round 100
     python3 benchmarks/evaluator.py --from-dir runs/fused_gpu/checkpoints ...   # trained policies
+    python3 benchmarks/evaluator.py --record-every 1 ...   # recording overhead: compare with 0
 
 Starts a real league_db service, registers `--checkpoints` per role (from a fused trainer's
 per-role checkpoint files, spread over its run, or freshly initialised learners whose
@@ -72,6 +73,8 @@ def main(argv=None):
     parser.add_argument("--cells-per-round", type=int, default=100)
     parser.add_argument("--from-dir", help="a fused run's checkpoint folder (iter-*.<role>.ckpt)")
     parser.add_argument("--sampled", action="store_true", help="sample actions instead of the mean")
+    parser.add_argument("--record-every", type=int, default=0,
+                        help="record a match every N rounds (0: recording off, no state buffers)")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
 
@@ -93,8 +96,11 @@ def main(argv=None):
             "evaluator.cells_per_round": args.cells_per_round, "evaluator.episodes_per_cell": args.episodes,
             "evaluator.spread": args.checkpoints, "evaluator.state_dir": str(tmp / "evaluator"),
             "evaluator.deterministic": not args.sampled,
+            "evaluator.record": args.record_every > 0, "evaluator.record_every": args.record_every,
+            "evaluator.recordings_dir": str(tmp / "recordings"),
         })
-        evaluator = Evaluator(file)  # compiles
+        evaluator = Evaluator(file)
+        evaluator.compile()
         evaluator.connect(league)
         t0 = time.monotonic()
         rounds = []
@@ -114,6 +120,8 @@ def main(argv=None):
         result = {
             "checkpoints_per_role": args.checkpoints, "episodes_per_cell": args.episodes,
             "cells_per_round": args.cells_per_round, "envs_per_round": evaluator.env.num_envs,
+            "record_every": args.record_every,
+            "recordings": len(list((tmp / "recordings").glob("*.mcap"))),
             "policies": "fused run " + str(args.from_dir) if args.from_dir else "initialised (stand still)",
             "compile_s": evaluator.compile_s, "fill_s": fill_s, "rounds": len(rounds),
             "round_s": [r["seconds"] for r in rounds], "env_steps_per_s": [r["env_steps_per_s"] for r in rounds],

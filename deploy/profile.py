@@ -198,6 +198,7 @@ def check(path: pathlib.Path) -> None:
     from services.common.zenoh_session import RouterSection, ZenohConfig
     from services.common.config import EnvSection
     from services.actor_pool.service import ActorPoolConfig
+    from services.dashboard.config import DashboardConfig
     from services.evaluator.matchmaking import MatchmakingConfig
     from services.evaluator.service import EvaluatorConfig
     from services.league_db.service import LeagueDbConfig
@@ -207,7 +208,7 @@ def check(path: pathlib.Path) -> None:
     sections = {"run": RunSection, "zenoh": ZenohConfig, "env": EnvSection, "league_db": LeagueDbConfig,
                 "learner": LearnerServiceConfig, "ppo": PPOConfig, "actor_pool": ActorPoolConfig,
                 "evaluator": EvaluatorConfig, "matchmaking": MatchmakingConfig, "deploy": DeployConfig,
-                "router": RouterSection}
+                "router": RouterSection, "dashboard": DashboardConfig}
     # made with real (not string) annotations, so the loader's type hints resolve
     Profile = dataclasses.make_dataclass(
         "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],

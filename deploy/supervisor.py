@@ -244,12 +244,47 @@ def _sections(args) -> tuple[pathlib.Path, DeploySections]:
     return profile, sections
 
 
+def visible_cards() -> int | None:
+    """How many GPUs this host has (nvidia-smi -L), or None without nvidia-smi."""
+    try:
+        done = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30)
+    except (FileNotFoundError, subprocess.TimeoutExpired):
+        return None
+    return sum(line.startswith("GPU ") for line in done.stdout.splitlines()) if done.returncode == 0 else None
+
+
+def check_devices(profile: pathlib.Path, sections: DeploySections, cards: int | None = -1) -> str | None:
+    """The profile's card placement against the cards this host has: a message when it cannot work."""
+    import dataclasses as dc
+    import tomllib
+
+    cfg = sections.deploy
+    wanted = {f"deploy.devices.{f.name}": getattr(cfg.devices, f.name) for f in dc.fields(cfg.devices)}
+    pool = tomllib.loads(profile.read_text()).get("actor_pool", {}).get("devices", [])
+    wanted.update({f"actor_pool.devices[{i}]": d for i, d in enumerate(pool)})
+    wanted = {k: v for k, v in wanted.items() if v}
+    if cfg.platform != "gpu":
+        return f"{next(iter(wanted))} names a card but deploy.platform is cpu" if wanted else None
+    cards = visible_cards() if cards == -1 else cards
+    if cards is None:
+        return "deploy.platform is gpu but nvidia-smi finds no GPU on this host"
+    for where, value in wanted.items():
+        for card in str(value).split(","):
+            if not card.strip().isdigit() or int(card) >= cards:
+                return f"{where} = {value!r}: this host has {cards} card(s), numbered 0..{cards - 1}"
+    return None
+
+
 def up(args) -> int:
     profile, sections = _sections(args)
     check = subprocess.run([sys.executable, "-m", "deploy.profile", str(profile)], cwd=ROOT, capture_output=True,
                            text=True)
     if check.returncode != 0:
         print(check.stderr.strip() or check.stdout.strip(), file=sys.stderr)
+        return 2
+    problem = check_devices(profile, sections)
+    if problem:
+        print(f"profile error: {problem}", file=sys.stderr)
         return 2
     services = tuple(args.services.split(",")) if args.services else sections.deploy.services
     unknown = [s for s in services if s not in START_ORDER]

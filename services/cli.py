@@ -122,6 +122,18 @@ def _service_router(args) -> int:
     return zenoh_session.router_main(args)
 
 
+def _dashboard(args) -> int:
+    from services.dashboard import app
+
+    return app.main(args)
+
+
+def _replay(args) -> int:
+    from services.dashboard import app
+
+    return app.replay_main(args)
+
+
 DEFAULT_PROFILE = "deploy/profiles/local.toml"
 
 
@@ -191,6 +203,19 @@ def build_parser() -> argparse.ArgumentParser:
     evaluator.add_argument("--rounds", type=int, help="stop after this many rounds (default: run until stopped)")
     evaluator.set_defaults(handler=_service_evaluator)
 
+    dash = sub.add_parser("dashboard", help="the Rerun dashboard (server + web viewer on 127.0.0.1)")
+    dash.add_argument("--config", default=DEFAULT_PROFILE)
+    dash.add_argument("--run")
+    dash.add_argument("--grpc-port", type=int)
+    dash.add_argument("--web-port", type=int)
+    dash.set_defaults(handler=_dashboard)
+    rep = sub.add_parser("replay", help="a recorded match in the dashboard, or into an .rrd file")
+    rep.add_argument("match", help="an evaluation result id or an .mcap file")
+    rep.add_argument("--out", help="write this .rrd file instead of sending to the dashboard")
+    rep.add_argument("--config", default=DEFAULT_PROFILE)
+    rep.add_argument("--run")
+    rep.set_defaults(handler=_replay)
+
     league = sub.add_parser("league", help="league standings, matrix, checkpoints, matches")
     league_sub = league.add_subparsers(dest="league_command", required=True)
     for name, doc in (
@@ -237,7 +262,7 @@ def _exit_with_parent():
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "service":
+    if args.command in ("service", "dashboard"):
         _exit_with_parent()
     try:
         return args.handler(args)

@@ -119,15 +119,23 @@ class MatchResults:
     outcome: jax.Array  # int32 Outcome code (NONE if the lane had not finished)
     length: jax.Array  # int32 policy steps the episode lasted
     finished: jax.Array  # bool
+    # With record_lanes = R: the first R lanes' physics state and per-step scalars, [max_steps, R, ...]
+    # (rows past a lane's length belong to the next, uncounted episode).
+    qpos: jax.Array | None = None  # [max_steps, R, nq]
+    scalars: jax.Array | None = None  # [max_steps, R, len(RECORDED_SCALARS)]
+
+
+RECORDED_SCALARS = ("distance_m", "planar_speed/predator", "planar_speed/prey", "reward/predator", "reward/prey")
 
 
 def make_match_runner(env: PredatorPreyEnv, networks: PolicyNetworks, groups: int, deterministic: bool = True,
-                      steps_per_check: int = 10):
+                      steps_per_check: int = 10, record_lanes: int = 0):
     """-> run(params_by_role, env_state, key) -> (env_state, MatchResults), jitted by the caller.
 
     Steps until every lane's first episode has ended (at most the env's episode_steps, since a
     timeout ends every episode), `steps_per_check` steps between the checks. The env state
-    should come from a fresh `reset` so every lane starts a new episode."""
+    should come from a fresh `reset` so every lane starts a new episode. `record_lanes` > 0 also
+    keeps the first lanes' qpos and RECORDED_SCALARS at every step (for match recordings)."""
     if env.num_envs % groups:
         raise ValueError(f"num_envs {env.num_envs} is not a multiple of groups {groups}")
     max_steps = env.config.episode_steps
@@ -135,18 +143,29 @@ def make_match_runner(env: PredatorPreyEnv, networks: PolicyNetworks, groups: in
     def run(params_by_role: dict[str, Any], env_state: State, key):
         batch = env.num_envs
         init = MatchResults(jnp.zeros(batch, jnp.int32), jnp.zeros(batch, jnp.int32), jnp.zeros(batch, bool))
+        if record_lanes:
+            nq = env_state.data.qpos.shape[-1]
+            init = init.replace(qpos=jnp.zeros((max_steps, record_lanes, nq), jnp.float32),
+                                scalars=jnp.zeros((max_steps, record_lanes, len(RECORDED_SCALARS)), jnp.float32))
 
         def one_step(carry, step_key):
             state, res, t = carry
             actions, _ = act(networks, params_by_role, state, step_key, deterministic, groups)
+            before = state.data.qpos[:record_lanes]  # the pose this step's action was taken from
             state = env.step(state, actions)
             newly = (state.done > 0) & ~res.finished
-            res = MatchResults(
+            new = res.replace(
                 outcome=jnp.where(newly, state.outcome, res.outcome),
                 length=jnp.where(newly, t + 1, res.length),
                 finished=res.finished | newly,
             )
-            return (state, res, t + 1), None
+            if record_lanes:
+                row = jnp.minimum(t, max_steps - 1)
+                values = jnp.stack(
+                    [state.metrics[k][:record_lanes] for k in RECORDED_SCALARS[:3]]
+                    + [sum(state.reward[r][g] for g in VALUE_HEADS)[:record_lanes] for r in ROLES], -1)
+                new = new.replace(qpos=res.qpos.at[row].set(before), scalars=res.scalars.at[row].set(values))
+            return (state, new, t + 1), None
 
         def body(carry):
             (state, res, t), k = carry

@@ -63,6 +63,9 @@ class ActorPoolConfig:
     """After a matchmaking query nobody answered, play same-era this long before asking again."""
     opponent_cache: int = 8
     """League opponents' params kept in memory (by blob sha256)."""
+    devices: tuple[str, ...] = ()
+    """Cards for the workers, round-robin (worker i: CUDA_VISIBLE_DEVICES = devices[i % n]);
+    empty: every worker sees what the pool sees."""
 
     def __post_init__(self):
         if self.workers < 1 or self.num_envs < 1 or self.horizon < 1 or self.assignment_rollouts < 1:
@@ -362,7 +365,10 @@ def main(args) -> int:
             cmd += ["--config", str(args.config)]
         if getattr(args, "run", None):
             cmd += ["--run", args.run]
-        workers[i] = subprocess.Popen(cmd, env=dict(os.environ, POUNCE_PARENT_PID=str(os.getpid())))
+        env = dict(os.environ, POUNCE_PARENT_PID=str(os.getpid()))
+        if file.actor_pool.devices:
+            env["CUDA_VISIBLE_DEVICES"] = file.actor_pool.devices[i % len(file.actor_pool.devices)]
+        workers[i] = subprocess.Popen(cmd, env=env)
 
     for i in range(file.actor_pool.workers):
         start(i)

@@ -47,9 +47,15 @@ class LeagueClient:
             )
             for reply in replies:
                 if reply.ok is not None:
-                    body = codec.decode(reply.ok.payload.to_bytes())
-                    return body["result"]
-                err = codec.decode(reply.err.payload.to_bytes())
+                    try:
+                        return codec.decode(reply.ok.payload.to_bytes())["result"]
+                    except (codec.BadMessage, KeyError) as err:
+                        raise LeagueError(f"league_db sent an unreadable reply: {err}", "bad_reply") from err
+                try:
+                    err = codec.decode(reply.err.payload.to_bytes())
+                except codec.BadMessage:
+                    # not league_db's: Zenoh's own error reply (e.g. "Timeout" while it restarts)
+                    continue
                 if err.get("kind") == "overloaded" and time.monotonic() < deadline:
                     break
                 raise LeagueError(err.get("error", "league_db error"), err.get("kind", "unknown"))

@@ -69,6 +69,12 @@ class EvaluatorConfig:
     """Checkpoints' policy params kept in memory (keyed by blob sha256)."""
     max_rounds: int = 0
     """Stop after this many rounds (0: run until stopped)."""
+    record: bool = True
+    """Keep the first lane's states for recordings (false: no recordings, not even on demand)."""
+    record_every: int = 10
+    """Record one match (the first episode of the round's first cell) every this many rounds
+    (0: only on demand: create the file <state_dir>/record-next)."""
+    recordings_dir: str = "runs/{run}/recordings"
 
     def __post_init__(self):
         if self.cells_per_round < 1 or self.episodes_per_cell < 1:
@@ -129,7 +135,9 @@ class Evaluator:
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
         self.reset = jax.jit(self.env.reset)
         self._make_runner = lambda: jax.jit(make_match_runner(
-            self.env, self.networks, self.groups, self.cfg.deterministic, self.cfg.steps_per_check))
+            self.env, self.networks, self.groups, self.cfg.deterministic, self.cfg.steps_per_check,
+            record_lanes=1 if self.cfg.record else 0))
+        self.recordings = pathlib.Path(self.cfg.recordings_dir.format(run=self.run))
         self.runner = None
         self.compile_s = None
         self.cache: ParamsCache | None = None
@@ -210,6 +218,8 @@ class Evaluator:
         seconds = time.monotonic() - t0
 
         results = self._results(cells, predators, preys, res, seeds)
+        if self._record_this_round():
+            results[0]["recording"] = str(self._record(results[0], res, seeds))
         league.report_results(results)
         self._ensure_elo(by_role)
         for r in results:  # the local copy of the matrix, for this round's ratings
@@ -284,6 +294,33 @@ class Evaluator:
             for c in by_role[role]:
                 if c["id"] not in self.elo:  # a new checkpoint starts from its parent's rating
                     self.elo[c["id"]] = self.elo.get(c.get("parent_id") or "", ELO_START)
+
+    def _record_this_round(self) -> bool:
+        if not self.cfg.record:
+            return False
+        flag = self.state_path.parent / "record-next"
+        if flag.exists():
+            flag.unlink(missing_ok=True)
+            return True
+        return bool(self.cfg.record_every) and self.round % self.cfg.record_every == 0
+
+    def _record(self, result, res, seeds) -> pathlib.Path:
+        """The round's first lane (first episode of its first cell) as an MCAP file."""
+        from services.evaluator import recording
+
+        length = int(res.length[0])
+        outcome = OUTCOME_NAMES.get(int(res.outcome[0]), "none")
+        name = f"r{self.round:06d}-{result['predator_ckpt']}-vs-{result['prey_ckpt']}".replace(":", "_")
+        path = recording.write_match(
+            self.recordings / f"{name}.mcap", self.env.mj_model, res.qpos[:length, 0], res.scalars[:length, 0],
+            self.env.ctrl_dt_s,
+            {"run": self.run, "result_id": result["result_id"], "predator_ckpt": result["predator_ckpt"],
+             "prey_ckpt": result["prey_ckpt"], "seeds": [*seeds, 0, 0], "sim_version": result["sim_version"],
+             "outcome": outcome, "episode_steps": length, "deterministic": self.cfg.deterministic,
+             "terrain": self.file.env.terrain, "obs": self.file.env.obs},
+        )
+        self.counters["recordings"] += 1
+        return path
 
     def _update_elo(self, result):
         pred, prey = self.elo[result["predator_ckpt"]], self.elo[result["prey_ckpt"]]

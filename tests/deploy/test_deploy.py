@@ -73,6 +73,7 @@ cells_per_round = 2
 episodes_per_cell = 2
 steps_per_check = 25
 state_dir = "{tmp}/evaluator"
+recordings_dir = "{tmp}/recordings"
 [matchmaking]
 refresh_s = 1.0
 [ppo]

@@ -36,6 +36,8 @@ episodes_per_cell = 2
 spread = 2
 steps_per_check = 25
 state_dir = "{tmp}/evaluator"
+recordings_dir = "{tmp}/recordings"
+record_every = 2
 [matchmaking]
 refresh_s = 0.5
 """)
@@ -84,6 +86,10 @@ def test_two_rounds_fill_the_2x2_matrix_and_rate_every_checkpoint(league):
     results = client.matches(source="evaluation")
     assert all(r["seeds"][:2] in ([0, 0], [0, 1]) for r in results) and len(results) == 4
     assert json.loads((tmp / "evaluator" / "state.json").read_text())["round"] == 2
+    # round 0 was recorded (record_every = 2): one MCAP file, listed with its match
+    recorded = [r for r in results if r["recording"]]
+    assert len(recorded) == 1 and pathlib.Path(recorded[0]["recording"]).is_file()
+    assert recorded[0]["recording"].startswith(str(tmp / "recordings"))
 
 
 def test_matchmaking_answers_survives_garbage_and_a_restart_resumes_the_round(league):

@@ -1,0 +1,264 @@
+"""The Rerun dashboard and replay: the only code that imports `rerun`.
+
+    pounce dashboard [--config FILE] [--run R]      # live: a Rerun server + web viewer on 127.0.0.1
+    pounce replay <result-id | file.mcap> [--out match.rrd]
+
+The dashboard starts the Rerun CLI binary itself (`--serve-web --bind 127.0.0.1`: the Python
+serve functions bind 0.0.0.0), by path, so it can stop it by pid; analytics are turned off
+first. It then keeps the viewer fed, every `refresh_s`: the win-rate matrix as a heatmap
+(`league/matrix`), each checkpoint's rating over time (`ratings/<role>/<checkpoint>`), the
+learners' curves from their status queryables (`learners/<role>/...`), and every new evaluation
+recording in 3D (`match/...`: robot geometry from the MJCF logged once as static, a transform per
+link per step, motion traces, the per-step scalars), laid out by one blueprint.
+"""
+
+from __future__ import annotations
+
+import logging
+import pathlib
+import signal
+import subprocess
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from services.dashboard.config import DashboardFile, load_dashboard_file
+
+log = logging.getLogger("pounce.dashboard")
+MATCH_TIMELINE = "match_time"
+WALL_TIMELINE = "wall_time"
+
+
+def rerun_binary() -> pathlib.Path:
+    import rerun_cli
+
+    return pathlib.Path(rerun_cli.__file__).parent / "rerun"
+
+
+def disable_analytics():
+    subprocess.run([str(rerun_binary()), "analytics", "disable"], capture_output=True, timeout=30)
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="latest match", origin="/world"),
+            rrb.Vertical(
+                rrb.TensorView(name="prey win rate (predator x prey)", origin="/league/matrix"),
+                rrb.TimeSeriesView(name="ratings (Bradley-Terry)", origin="/ratings"),
+                rrb.TimeSeriesView(name="learners", origin="/learners"),
+                rrb.TimeSeriesView(name="match scalars", origin="/match"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+# --- matches: geometry, transforms, scalars ---
+
+
+def log_geometry(rec: rr.RecordingStream, model) -> None:
+    """Robot links (boxes, capsules, spheres) and the floor, static, under world/<body>/geom_<i>."""
+    import mujoco
+
+    for g in range(model.ngeom):
+        body = model.geom_bodyid[g]
+        name = model.body(body).name
+        size, kind = model.geom_size[g], model.geom_type[g]
+        rgba = (np.clip(model.geom_rgba[g], 0, 1) * 255).astype(np.uint8)
+        if body == 0:
+            if kind == mujoco.mjtGeom.mjGEOM_PLANE and abs(model.geom_quat[g][0] - 1) < 1e-6:
+                half = size[:2] if size[0] > 0 else (5.0, 5.0)
+                rec.log("world/floor", rr.Boxes3D(half_sizes=[[half[0], half[1], 0.001]], colors=[[90, 90, 90]],
+                                                  fill_mode="solid"), static=True)
+            continue
+        path = f"world/{name}/geom_{g}"
+        w, x, y, z = model.geom_quat[g]
+        rec.log(path, rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+                static=True)
+        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+            rec.log(path, rr.Boxes3D(half_sizes=[size[:3]], colors=[rgba], fill_mode="solid"), static=True)
+        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            rec.log(path, rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[[0, 0, -size[1]]],
+                                        colors=[rgba]), static=True)
+        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            rec.log(path, rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], colors=[rgba], fill_mode="solid"), static=True)
+
+
+def log_match(rec: rr.RecordingStream, match: dict[str, Any], dt_s: float) -> None:
+    """A recording (services.evaluator.recording.read_match) on the match timeline."""
+    traces: dict[str, list] = {"pred": [], "prey": []}
+    for t, (tf, step) in enumerate(zip(match["transforms"], match["steps"])):
+        rec.set_time(MATCH_TIMELINE, duration=t * dt_s)
+        for name, (xyz, xyzw) in tf.items():
+            rec.log(f"world/{name}", rr.Transform3D(translation=xyz, quaternion=rr.Quaternion(xyzw=xyzw)))
+        for robot in traces:
+            if f"{robot}/trunk" in tf:
+                traces[robot].append(tf[f"{robot}/trunk"][0])
+        for k, v in step.items():
+            if k != "time_s":
+                rec.log(f"match/{k}", rr.Scalars(v))
+    colors = {"pred": [220, 60, 50], "prey": [60, 120, 220]}
+    for robot, points in traces.items():
+        if points:
+            rec.log(f"world/trace/{robot}", rr.LineStrips3D([points], colors=[colors[robot]]), static=True)
+    meta = match["metadata"]
+    rec.log("match/info", rr.TextDocument("\n".join(f"{k}: {v}" for k, v in sorted(meta.items()))), static=True)
+
+
+def replay(source: str, out: str | None, file: DashboardFile) -> pathlib.Path | None:
+    """A recorded match into an .rrd (with `out`) or into a running dashboard."""
+    from services.evaluator.recording import read_match
+    from sim import make_env
+
+    path = pathlib.Path(source)
+    if not path.is_file():
+        path = _recording_of(source, file)
+    match = read_match(path)
+    env = make_env(file.env.terrain, obs=file.env.obs, num_envs=1)
+    rec = rr.RecordingStream("pounce_replay", recording_id=path.stem)
+    if out:
+        rec.save(out, default_blueprint=blueprint())
+    else:
+        rec.connect_grpc(f"rerun+http://127.0.0.1:{file.dashboard.grpc_port}/proxy", default_blueprint=blueprint())
+    log_geometry(rec, env.mj_model)
+    log_match(rec, match, env.ctrl_dt_s)
+    rec.flush()
+    rec.disconnect()
+    return pathlib.Path(out) if out else None
+
+
+def _recording_of(result_id: str, file: DashboardFile) -> pathlib.Path:
+    from services.common.league_client import LeagueClient
+    from services.common.zenoh_session import open_session
+
+    with open_session(file.zenoh) as session:
+        for m in LeagueClient(session, file.run.name).matches(limit=10_000, source="evaluation"):
+            if m["result_id"] == result_id:
+                if not m["recording"]:
+                    raise ValueError(f"match {result_id!r} has no recording")
+                return pathlib.Path(m["recording"])
+    raise ValueError(f"no evaluation match {result_id!r} in run {file.run.name!r}")
+
+
+# --- the live dashboard ---
+
+
+class Dashboard:
+    def __init__(self, file: DashboardFile):
+        self.file, self.cfg = file, file.dashboard
+        self.run = file.run.name
+        self.stop = threading.Event()
+        self.server: subprocess.Popen | None = None
+        self.shown: set[str] = set()
+
+    def start_server(self):
+        disable_analytics()
+        self.server = subprocess.Popen(
+            [str(rerun_binary()), "--serve-web", "--bind", "127.0.0.1", "--port", str(self.cfg.grpc_port),
+             "--web-viewer-port", str(self.cfg.web_port), "--server-memory-limit", self.cfg.memory_limit],
+            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+        )
+        log.info("Rerun server pid %d: open http://127.0.0.1:%d/?url=rerun%%2Bhttp://127.0.0.1:%d/proxy",
+                 self.server.pid, self.cfg.web_port, self.cfg.grpc_port)
+
+    def serve(self):
+        from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
+        from services.common.zenoh_session import open_session
+        from sim import make_env
+
+        self.start_server()
+        env = make_env(self.file.env.terrain, obs=self.file.env.obs, num_envs=1)
+        rec = rr.RecordingStream("pounce_dashboard", recording_id=f"dashboard-{self.run}")
+        url = f"rerun+http://127.0.0.1:{self.cfg.grpc_port}/proxy"
+        for _ in range(50):  # the server takes a moment to listen
+            try:
+                rec.connect_grpc(url, default_blueprint=blueprint())
+                break
+            except Exception:
+                time.sleep(0.2)
+        log_geometry(rec, env.mj_model)
+        recordings = pathlib.Path(self.cfg.recordings_dir.format(run=self.run))
+        try:
+            with open_session(self.file.zenoh) as session:
+                league = LeagueClient(session, self.run, timeout_s=5.0)
+                while not self.stop.is_set():
+                    rec.set_time(WALL_TIMELINE, timestamp=time.time())
+                    try:
+                        self.log_league(rec, league)
+                    except (LeagueError, LeagueUnavailable) as err:
+                        log.warning("league_db: %s", err)
+                    self.log_learners(rec, session)
+                    self.log_new_recordings(rec, recordings, env.ctrl_dt_s)
+                    if self.server.poll() is not None:
+                        raise RuntimeError(f"the Rerun server exited with {self.server.returncode}")
+                    self.stop.wait(self.cfg.refresh_s)
+        finally:
+            rec.flush()
+            rec.disconnect()
+            self.server.terminate()
+            try:
+                self.server.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.server.kill()
+
+    def log_league(self, rec, league):
+        m = league.matrix()
+        index = {c: i for i, c in enumerate(m["predators"])}, {c: j for j, c in enumerate(m["preys"])}
+        rate = np.full((len(m["predators"]), len(m["preys"])), np.nan, np.float32)
+        for pred, prey, caught, safe, timeout, *_ in m["cells"]:
+            decided = caught + safe + timeout
+            if decided and pred in index[0] and prey in index[1]:
+                rate[index[0][pred], index[1][prey]] = (safe + timeout) / decided
+        if rate.size:
+            rec.log("league/matrix", rr.Tensor(rate, dim_names=("predator", "prey")))
+        for row in league.standings():
+            if row["rating"] is not None:
+                step = row["checkpoint_id"].rsplit(":", 1)[-1]
+                rec.log(f"ratings/{row['role']}/{step}", rr.Scalars(row["rating"]))
+
+    def log_learners(self, rec, session):
+        from services.common import keys
+        from services.common.plumbing import query_status
+
+        for s in query_status(session, keys.status_any(self.run), timeout_s=1.0):
+            if s.get("service") == "learner":
+                for k in ("version", "updates", "dropped_stale"):
+                    rec.log(f"learners/{s['role']}/{k}", rr.Scalars(s["counters"].get(k, 0)))
+                for k, v in (s.get("metrics") or {}).items():
+                    rec.log(f"learners/{s['role']}/{k}", rr.Scalars(v))
+
+    def log_new_recordings(self, rec, directory: pathlib.Path, dt_s: float):
+        from services.evaluator.recording import read_match
+
+        files = sorted(directory.glob("*.mcap"))
+        new = [f for f in files if f.name not in self.shown]
+        if new:
+            latest = new[-1]  # only the newest match is shown in 3D; older ones stay one replay away
+            log_match(rec, read_match(latest), dt_s)
+            self.shown.update(f.name for f in new)
+
+
+def main(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    file = load_dashboard_file(args.config, {"run.name": getattr(args, "run", None),
+                                             "dashboard.grpc_port": getattr(args, "grpc_port", None),
+                                             "dashboard.web_port": getattr(args, "web_port", None)})
+    dash = Dashboard(file)
+    signal.signal(signal.SIGTERM, lambda *_: dash.stop.set())
+    signal.signal(signal.SIGINT, lambda *_: dash.stop.set())
+    dash.serve()
+    return 0
+
+
+def replay_main(args) -> int:
+    file = load_dashboard_file(args.config, {"run.name": getattr(args, "run", None)})
+    out = replay(args.match, args.out, file)
+    print(f"wrote {out}" if out else "sent to the dashboard")
+    return 0
+

@@ -1,0 +1,138 @@
+"""Recordings and the dashboard: an MCAP match read back message by message and checked by
+Rerun, an .rrd written headlessly that Rerun verifies, and a dashboard bound to loopback only."""
+
+import pathlib
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from services.evaluator import recording
+from sim import make_env
+from sim.networks import PolicyNetworks, policy_params
+from sim.rollout import RECORDED_SCALARS, make_match_runner
+from sim.scene import ROLES
+from tests.league_db.conftest import ROOT, free_port
+
+RERUN = pathlib.Path(sys.executable).parent / "rerun"
+
+
+@pytest.fixture(scope="module")
+def match(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("recording")
+    env = make_env("flat", obs="privileged", num_envs=2, episode_steps=20)
+    networks = PolicyNetworks(env.obs_size["actor"], env.obs_size["critic"], env.action_size)
+    params = {r: jax.tree_util.tree_map(lambda x: np.stack([np.asarray(x)]),
+                                        policy_params(networks.init(jax.random.PRNGKey(i))))
+              for i, r in enumerate(ROLES)}
+    runner = jax.jit(make_match_runner(env, networks, groups=1, deterministic=False, steps_per_check=5,
+                                       record_lanes=1))
+    _, res = runner(params, env.reset(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+    res = jax.device_get(res)
+    length = int(res.length[0])
+    meta = {"result_id": "eval:t:r0:a:b", "predator_ckpt": "t:predator:1", "prey_ckpt": "t:prey:1",
+            "seeds": [0, 0, 0, 0], "outcome": "timeout", "episode_steps": length}
+    path = recording.write_match(tmp / "m.mcap", env.mj_model, res.qpos[:length, 0], res.scalars[:length, 0],
+                                 env.ctrl_dt_s, meta)
+    return env, res, length, path, meta, tmp
+
+
+def test_a_recorded_match_reads_back_message_by_message(match):
+    env, res, length, path, meta, _ = match
+    assert path.is_file() and not path.with_name(path.name + ".tmp").exists()
+    back = recording.read_match(path)
+    assert back["metadata"] == {k: str(v) for k, v in meta.items()}
+    assert len(back["transforms"]) == len(back["steps"]) == length
+    bodies = recording.robot_bodies(env.mj_model)
+    assert all(len(tf) == len(bodies) for tf in back["transforms"])
+    assert np.allclose(np.diff(back["log_times"]), env.ctrl_dt_s * 1e9)
+    for t in (0, length - 1):
+        pred_root = res.qpos[t, 0, env.ids.predator.root_qpos : env.ids.predator.root_qpos + 3]
+        np.testing.assert_allclose(back["transforms"][t]["pred/trunk"][0], pred_root, atol=1e-5)
+        want = dict(zip(recording.STEP_FIELDS[1:], res.scalars[t, 0]))
+        for k, v in want.items():
+            assert back["steps"][t][k] == pytest.approx(float(v), abs=1e-5)
+    assert len(RECORDED_SCALARS) == len(recording.STEP_FIELDS) - 1
+
+
+def test_rerun_checks_the_mcap_file(match):
+    path = match[3]
+    done = subprocess.run([str(RERUN), "mcap", "check", str(path)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_a_replay_written_headlessly_verifies_and_holds_the_entities(match, tmp_path):
+    path = match[3]
+    out = tmp_path / "m.rrd"
+    done = subprocess.run([sys.executable, "-m", "services.cli", "replay", str(path), "--out", str(out)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    verify = subprocess.run([str(RERUN), "rrd", "verify", str(out)], capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    printed = subprocess.run([str(RERUN), "rrd", "print", "--verbose", str(out)], capture_output=True, text=True,
+                             timeout=120).stdout
+    for entity in ("/world/pred/trunk", "/world/prey/trunk", "/world/trace/pred", "/match/distance_m", "/world/floor"):
+        assert entity in printed, entity
+
+
+def _listening(pids):
+    """(address, port) of every listening TCP socket owned by `pids`."""
+    inodes = set()
+    for pid in pids:
+        try:
+            for fd in pathlib.Path(f"/proc/{pid}/fd").iterdir():
+                target = str(fd.readlink()) if fd.is_symlink() else ""
+                if target.startswith("socket:["):
+                    inodes.add(target[8:-1])
+        except OSError:
+            continue
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in pathlib.Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:
+                addr, port = f[1].split(":")
+                out.append((addr, int(port, 16)))
+    return out
+
+
+def _children(pid):
+    kids = []
+    for p in pathlib.Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if int((p / "stat").read_text().rsplit(") ", 1)[1].split()[1]) == pid:
+                    kids.append(int(p.name))
+            except (OSError, IndexError, ValueError):
+                continue
+    return kids
+
+
+def test_the_dashboard_binds_nothing_but_loopback(tmp_path):
+    grpc, web, hub = free_port(), free_port(), free_port()
+    profile = tmp_path / "profile.toml"
+    profile.write_text(f'[run]\nname = "t"\n[zenoh]\nconnect = ["tcp/127.0.0.1:{hub}"]\n'
+                       f'[dashboard]\ngrpc_port = {grpc}\nweb_port = {web}\nrecordings_dir = "{tmp_path}/rec"\n')
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "dashboard", "--config", str(profile)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            server_pids = _children(proc.pid)
+            sockets = _listening([proc.pid, *server_pids])
+            if {grpc, web} <= {port for _, port in sockets}:
+                break
+            assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
+            time.sleep(0.5)
+        else:
+            pytest.fail(f"the dashboard never listened on {grpc} and {web}: {sockets}")
+        loopback = {"0100007F", "00000000000000000000000001000000"}
+        assert all(addr in loopback for addr, _ in sockets), sockets
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=60) == 0
+    alive = [p for p in server_pids if pathlib.Path(f"/proc/{p}").exists()]
+    assert not alive, "the Rerun server outlived the dashboard"

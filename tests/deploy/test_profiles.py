@@ -1,0 +1,62 @@
+"""Profiles: every shipped one validates, wrong keys and values are refused with their path,
+several-host tables merge, the TOML writer round-trips, and card placement is checked."""
+
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from deploy.profile import dump_toml, load_deploy, read_profile, resolve
+from deploy.supervisor import check_devices
+from services.common.config import ConfigError
+from tests.league_db.conftest import ROOT
+
+
+def check(target, *extra):
+    return subprocess.run([sys.executable, "-m", "deploy.profile", str(target), *extra], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("name", ["local", "gpu", "multigpu", "multihost"])
+def test_every_shipped_profile_validates(name):
+    done = check(name)
+    assert done.returncode == 0, done.stderr
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[learner]\ncheckpoint_evry = 3\n', "learner.'checkpoint_evry'"),
+    ('[actor_pool]\nnum_envs = "many"\n', "actor_pool.num_envs: expected an integer"),
+    ('[deploy]\nservices = ["league_db", "bogus"]\n', "unknown service 'bogus'"),
+    ('[evaluator]\ncell_choice = "random"\n', "cell_choice"),
+    ('[zenoh]\ntls_root_ca = "ca.pem"\n', "go together"),
+    ('[nonsense]\nx = 1\n', "unknown key 'nonsense'"),
+])
+def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
+    path = tmp_path / "p.toml"
+    path.write_text('[run]\nname = "x"\n' + body)
+    done = check(path)
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+
+
+def test_host_tables_merge_and_a_missing_host_is_explained():
+    path = resolve("multihost")
+    with pytest.raises(ConfigError, match="pass --host"):
+        read_profile(path)
+    with pytest.raises(ConfigError, match="no host 'nowhere'"):
+        read_profile(path, "nowhere")
+    learners = read_profile(path, "learners")
+    assert learners["deploy"]["services"] == ["router", "learner_predator", "learner_prey"]
+    assert learners["zenoh"]["connect"] == ["tls/10.0.0.2:7447"]
+    assert learners["zenoh"]["tls_root_ca"] == "deploy/certs/ca.pem"  # shared sections stay
+    assert tomllib.loads(dump_toml(learners)) == learners
+
+
+def test_card_placement_is_checked_against_the_host():
+    path = resolve("multigpu")
+    sections = load_deploy(read_profile(path))
+    assert check_devices(path, sections, cards=4) is None
+    assert "this host has 2 card(s)" in check_devices(path, sections, cards=2)
+    assert "no GPU" in check_devices(path, sections, cards=None)
+    local = resolve("local")
+    assert check_devices(local, load_deploy(read_profile(local)), cards=None) is None

@@ -345,7 +345,8 @@ class Evaluator:
             theirs = {c["id"]: c for c in self.view["checkpoints"][other] if c["id"] not in self.bad_checkpoints}
             cells, nash = self.view["cells"], self.view["nash"].get(other)
         dist = mm.opponent_distribution(role, own, list(theirs), cells, nash, self.file.matchmaking)
-        pick = dict(mm.sample(dist, self.rng))
+        with self.lock:  # queries arrive on several Zenoh threads; a numpy Generator is not thread-safe
+            pick = dict(mm.sample(dist, self.rng))
         if pick["opponent"] != mm.LATEST:
             pick["sha256"] = theirs[pick["opponent"]]["blob_sha256"]
         pick["role"] = role

@@ -98,6 +98,7 @@ class Learner:
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
                          "checkpoints_registered": 0}
         self.lags: list[int] = []
+        self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
         self.stop = threading.Event()
         self._update = jax.jit(self._update_fn)
 
@@ -175,7 +176,8 @@ class Learner:
     def status(self):
         lags = sorted(self.lags[-1000:])
         return {"service": "learner", "role": self.role, "counters": dict(self.counters),
-                "rejected": self.rejected.snapshot(), "median_policy_lag": lags[len(lags) // 2] if lags else None}
+                "rejected": self.rejected.snapshot(), "median_policy_lag": lags[len(lags) // 2] if lags else None,
+                "metrics": self.metrics}
 
     # --- the loop ---
 
@@ -233,6 +235,7 @@ class Learner:
                     self.counters["version"] = version
                     if self.counters["updates"] % 10 == 1:
                         m = jax.device_get(metrics)
+                        self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
                         log.info("%s v%d  value loss %.3f  kl %.4f", self.role, version,
                                  float(m["loss/value"]), float(m["ppo/approx_kl"]))
             finally:

@@ -30,7 +30,7 @@ from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E40
 from tests.league_db.conftest import free_port  # noqa: E402
 
 
-def profile(tmp, endpoint, workers, num_envs, horizon):
+def profile(tmp, endpoint, workers, num_envs, horizon, inbox=8):
     text = f"""
 [run]
 name = "bench"
@@ -43,10 +43,12 @@ endpoint = "{endpoint}"
 [learner]
 checkpoint_dir = "{tmp}/learner_{{role}}"
 checkpoint_every = 50
+inbox = {inbox}
 [actor_pool]
 workers = {workers}
 num_envs = {num_envs}
 horizon = {horizon}
+matchmaking = false
 """
     path = tmp / "profile.toml"
     path.write_text(text)
@@ -65,7 +67,7 @@ def totals(session):
 
 def pipeline(args, tmp):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    path = profile(tmp, endpoint, args.workers, args.num_envs, args.horizon)
+    path = profile(tmp, endpoint, args.workers, args.num_envs, args.horizon, args.inbox)
     procs = []
 
     def start(fraction, *cmd):
@@ -143,6 +145,7 @@ def main(argv=None):
     parser.add_argument("--horizon", type=int, default=32)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--learner-fraction", type=float, default=0.15)
+    parser.add_argument("--inbox", type=int, default=8, help="learner inbox (trajectories); BLOCK when full")
     parser.add_argument("--warmup-timeout", type=float, default=900.0)
     parser.add_argument("--json")
     args = parser.parse_args(argv)

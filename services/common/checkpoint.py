@@ -38,42 +38,41 @@ def to_bytes(state: Any, metadata: dict[str, Any]) -> bytes:
     )
 
 
-def from_bytes(target: Any, data: bytes) -> tuple[Any, dict[str, Any]]:
+def _restore(data: bytes) -> dict[str, Any]:
     try:
         raw = flax.serialization.msgpack_restore(data)
     except (msgpack.exceptions.ExtraData, ValueError, TypeError, KeyError) as err:
         raise CheckpointError(f"not a pounce checkpoint: {err}") from err
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         raise CheckpointError(f"not a {FORMAT} file")
+    return raw
+
+
+def _shaped_like(target: Any, state_dict: Any, what: str) -> Any:
     try:
-        state = flax.serialization.from_state_dict(target, raw["state"])
+        state = flax.serialization.from_state_dict(target, state_dict)
     except (ValueError, KeyError, TypeError) as err:
-        raise CheckpointError(f"checkpoint does not match the expected state: {err}") from err
+        raise CheckpointError(f"checkpoint does not match {what}: {err}") from err
     for expected, got in zip(jax.tree_util.tree_leaves(target), jax.tree_util.tree_leaves(state)):
         if np.shape(expected) != np.shape(got):
             raise CheckpointError(f"checkpoint leaf of shape {np.shape(got)} where {np.shape(expected)} was expected")
-    return state, json.loads(raw["metadata"])
+    return state
+
+
+def from_bytes(target: Any, data: bytes) -> tuple[Any, dict[str, Any]]:
+    raw = _restore(data)
+    return _shaped_like(target, raw.get("state"), "the expected state"), json.loads(raw["metadata"])
 
 
 def policy_params_from_blob(template: Any, data: bytes) -> Any:
     """The acting part ({actor, actor_normalizer}) of a learner checkpoint's bytes, shaped like
     `template` (a role's `sim.networks.policy_params`). Raises CheckpointError on any mismatch."""
+    raw = _restore(data)
     try:
-        raw = flax.serialization.msgpack_restore(data)
-    except (msgpack.exceptions.ExtraData, ValueError, TypeError, KeyError) as err:
-        raise CheckpointError(f"not a pounce checkpoint: {err}") from err
-    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
-        raise CheckpointError(f"not a {FORMAT} blob")
-    try:
-        params = raw["state"]["params"]
-        wanted = {name: params[name] for name in template}
-        state = flax.serialization.from_state_dict(template, wanted)
-    except (ValueError, KeyError, TypeError) as err:
-        raise CheckpointError(f"checkpoint does not hold policy params like the template: {err}") from err
-    for expected, got in zip(jax.tree_util.tree_leaves(template), jax.tree_util.tree_leaves(state)):
-        if np.shape(expected) != np.shape(got):
-            raise CheckpointError(f"checkpoint leaf of shape {np.shape(got)} where {np.shape(expected)} was expected")
-    return state
+        wanted = {name: raw["state"]["params"][name] for name in template}
+    except (KeyError, TypeError) as err:
+        raise CheckpointError(f"checkpoint holds no policy params: {err}") from err
+    return _shaped_like(template, wanted, "the policy params template")
 
 
 def save(path: str | os.PathLike, state: Any, metadata: dict[str, Any]) -> str:

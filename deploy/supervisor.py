@@ -75,6 +75,7 @@ class Supervisor:
         self.managed = {name: Managed(name) for name in self.services}
         self.stopping = False
         self.started = time.time()
+        self.endpoints = self._endpoints()  # read once: the profile does not change under a running supervisor
 
     # --- processes ---
 
@@ -123,7 +124,7 @@ class Supervisor:
         body = {
             "run": self.run, "profile": str(self.profile), "state": state, "supervisor_pid": os.getpid(),
             "started": self.started, "updated": time.time(), "run_dir": str(self.dir),
-            "endpoints": self._endpoints(),
+            "endpoints": self.endpoints,
             "services": {
                 m.name: {"pid": m.proc.pid if m.proc else None, "state": m.state, "restarts": m.restarts,
                          "started": m.started, "last_exit": m.last_exit, "log": str(self.logs / f"{m.name}.log")}

@@ -61,10 +61,6 @@ class ZenohConfig:
         return dataclasses.replace(self, mode="client", listen=(), connect=tuple(connect))
 
 
-def router_config(endpoint: str = HUB_ENDPOINT) -> ZenohConfig:
-    return ZenohConfig(mode="router", connect=(), listen=(endpoint,))
-
-
 _ACL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                  "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 

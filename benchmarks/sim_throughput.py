@@ -7,6 +7,10 @@ after a warm-up call that compiles.
 
     python benchmarks/sim_throughput.py                      # CPU sizes (16, 128)
     python benchmarks/sim_throughput.py --batch-sizes 1024 4096 8192 16384 --json out.json
+    python benchmarks/sim_throughput.py --terrains flat constrained    # + ratio to flat per B
+
+The constrained family runs at difficulty 1 (every slot live: the tallest walls, all clutter);
+its raw baseline steps the same per-env models (the layout written into the terrain geoms).
 
 Prints one table row per batch size, as soon as it is measured.
 """
@@ -40,16 +44,22 @@ def _time(fn, *args, repeats):
 
 
 def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", obs: str = "privileged"):
-    env = make_env(terrain, obs=obs, num_envs=batch_size)
+    env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0)
     state = env.reset(jax.random.PRNGKey(0))
     substeps = env.config.substeps
     model = env.model
+    layout = state.info["layout"]
+
+    def step_one(lay, d):
+        return mjx.step(env.terrain.apply(model, lay), d)
 
     @jax.jit
     def raw_rollout(data):
         def policy_step(d, _):
             def substep(d, _):
-                return jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None
+                if terrain == "flat":
+                    return jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None
+                return jax.vmap(step_one)(layout, d), None
 
             d, _ = jax.lax.scan(substep, d, None, length=substeps)
             return d, None
@@ -88,6 +98,7 @@ def main(argv=None):
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[16, 128])
     parser.add_argument("--horizon", type=int, default=32, help="policy steps per timed rollout")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--terrains", nargs="+", default=["flat"], help="terrain families, e.g. flat constrained")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
 
@@ -105,15 +116,22 @@ def main(argv=None):
         "horizon": args.horizon,
     }
     print(json.dumps(header), flush=True)
-    print(f"{'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} {'overhead':>9}", flush=True)
+    print(f"{'terrain':>12} {'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} {'overhead':>9} {'vs flat':>8}", flush=True)
     rows = []
     for b in args.batch_sizes:
-        row = measure(b, args.horizon, args.repeats)
-        rows.append(row)
-        print(
-            f"{b:6d} {row['raw_steps_per_s']:15.0f} {row['env_steps_per_s']:12.0f} {row['overhead']:9.1%}",
-            flush=True,
-        )
+        flat_rate = None
+        for terrain in args.terrains:
+            row = measure(b, args.horizon, args.repeats, terrain=terrain)
+            if terrain == "flat":
+                flat_rate = row["env_steps_per_s"]
+            row["vs_flat"] = row["env_steps_per_s"] / flat_rate if flat_rate else None
+            rows.append(row)
+            ratio = f"{row['vs_flat']:8.2f}" if row["vs_flat"] else f"{'-':>8}"
+            print(
+                f"{terrain:>12} {b:6d} {row['raw_steps_per_s']:15.0f} {row['env_steps_per_s']:12.0f} "
+                f"{row['overhead']:9.1%} {ratio}",
+                flush=True,
+            )
         if args.json:
             with open(args.json, "w") as f:
                 json.dump({"header": header, "rows": rows}, f, indent=1)

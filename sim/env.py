@@ -35,7 +35,7 @@ from sim.scene import (
     build_model,
     home_qpos,
 )
-from sim.terrain import TERRAINS
+from sim.terrain import TERRAINS, ConstrainedConfig
 
 ROLE_ONE_HOT = {"predator": (1.0, 0.0), "prey": (0.0, 1.0)}
 OPPONENT = {"predator": "prey", "prey": "predator"}
@@ -46,8 +46,12 @@ FOOT_CONTACT_N = 1.0  # a foot "touches" above this normal force (critic's foot_
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     terrain: str = "flat"
+    """Terrain family (sim/terrain/): "flat" or "constrained"."""
     obs: str = "privileged"
+    difficulty: float = 0.0
+    """Starting difficulty in [0, 1]: every env's level cap at reset (the curriculum raises it)."""
     arena: ArenaConfig = ArenaConfig()
+    constrained: ConstrainedConfig = ConstrainedConfig()
     substeps: int = 4
     """Physics steps per policy step: 200 Hz physics, 50 Hz policy (Appendix A)."""
     episode_steps: int = 1000
@@ -134,8 +138,12 @@ class PredatorPreyEnv:
             raise ValueError(f"unknown terrain {config.terrain!r}; known: {sorted(TERRAINS)}")
         self.config = config
         self.num_envs = num_envs
-        self.terrain = TERRAINS[config.terrain](config.arena)
-        self.mj_model, self.ids = build_model(config.arena)
+        self.terrain = TERRAINS[config.terrain](config)
+        self.initial_level = self.terrain.level_of(config.difficulty)
+        self.mj_model, self.ids = build_model(
+            config.arena, self.terrain.box_slots, getattr(self.terrain, "max_geom_pairs", -1)
+        )
+        self.terrain.bind(self.mj_model)
         self.model = mjx.put_model(self.mj_model)
         self.ctrl_dt_s = float(self.mj_model.opt.timestep) * config.substeps
         self.actor_slots = observations.variant_slots(config.observation, config.obs)
@@ -161,47 +169,26 @@ class PredatorPreyEnv:
 
     # --- spawning -------------------------------------------------------------------------
 
-    def _sample_spawn(self, key):
-        """Random (x, y, yaw) per role inside the arena, at least spawn_min_separation_m apart."""
-        cfg = self.config
-        bound = self.terrain.half_size_m - cfg.spawn_wall_margin_m
-        k_pred, k_prey, k_yaw = jax.random.split(key, 3)
-        pred_xy = jax.random.uniform(k_pred, (2,), minval=-bound, maxval=bound)
-        # Rejection sampling with a fixed candidate count (jit needs static shapes); with a 10 m
-        # arena all 16 candidates fail with probability < 1e-11, and then the fallback below is
-        # exactly min-separation away from the predator, towards the arena centre (in bounds).
-        candidates = jax.random.uniform(k_prey, (16, 2), minval=-bound, maxval=bound)
-        far_enough = jnp.linalg.norm(candidates - pred_xy, axis=-1) >= cfg.spawn_min_separation_m
-        norm = jnp.linalg.norm(pred_xy)
-        to_centre = jnp.where(norm > 1e-3, -pred_xy / jnp.maximum(norm, 1e-3), jnp.array([1.0, 0.0]))
-        fallback = pred_xy + cfg.spawn_min_separation_m * to_centre
-        prey_xy = jnp.where(jnp.any(far_enough), candidates[jnp.argmax(far_enough)], fallback)
-        yaw = jax.random.uniform(k_yaw, (2,), minval=-jnp.pi, maxval=jnp.pi)
-        return {
-            "predator": jnp.concatenate([pred_xy, yaw[:1]]),
-            "prey": jnp.concatenate([prey_xy, yaw[1:]]),
-        }
-
-    def _spawn_qpos(self, spawn):
+    def _spawn_qpos(self, spawn, layout):
         qpos = self._qpos_home
         for role in ROLES:
             r = self.ids.robot(role)
             x, y, yaw = spawn[role][0], spawn[role][1], spawn[role][2]
-            z = SPAWN_HEIGHT_M + self.terrain.height(jnp.stack([x, y]))
+            z = SPAWN_HEIGHT_M + self.terrain.height(layout, jnp.stack([x, y]))
             root = jnp.concatenate([jnp.stack([x, y, z]), geometry.quat_from_yaw(yaw)])
             qpos = qpos.at[r.root_qpos : r.root_qpos + 7].set(root)
         return qpos
 
     # --- observations ---------------------------------------------------------------------
 
-    def _features(self, role, me: RobotState, opp: RobotState, history, step, foot_normal):
+    def _features(self, role, me: RobotState, opp: RobotState, history, step, foot_normal, layout):
         """Every slot of the observation table for one role, one env."""
         cfg = self.config
         ocfg = cfg.observation
         base_xy = me.pos[:2]
-        ground = self.terrain.height(base_xy)
+        ground = self.terrain.height(layout, base_xy)
         ray_dirs_world = geometry.yaw_frame_to_world(self._wall_ray_dirs, me.yaw)
-        wall = self.terrain.wall_distance(base_xy, ray_dirs_world, ocfg.wall_ray_range_m)
+        wall = self.terrain.wall_distance(layout, me.pos, ray_dirs_world, ocfg.wall_ray_range_m)
         scan_world = base_xy + geometry.yaw_frame_to_world(self._scan_points, me.yaw)
         return {
             "base_lin_vel": me.lin_vel_body,
@@ -216,16 +203,16 @@ class PredatorPreyEnv:
             "opponent_rel_vel": geometry.world_to_yaw_frame(opp.lin_vel_world - me.lin_vel_world, me.yaw),
             "heading": jnp.stack([jnp.cos(me.yaw), jnp.sin(me.yaw)]),
             "wall_distance": wall / ocfg.wall_ray_range_m,
-            "height_scan": self.terrain.height(scan_world) - ground,
+            "height_scan": self.terrain.height(layout, scan_world) - ground,
             "base_height": jnp.reshape(me.pos[2] - ground, (1,)),
             "foot_contact": (foot_normal > FOOT_CONTACT_N).astype(jnp.float32),
         }
 
-    def _observe(self, robots, histories, step, foot_normal):
+    def _observe(self, robots, histories, step, foot_normal, layout):
         obs = {}
         for role in ROLES:
             f = self._features(
-                role, robots[role], robots[OPPONENT[role]], histories[role], step, foot_normal[role]
+                role, robots[role], robots[OPPONENT[role]], histories[role], step, foot_normal[role], layout
             )
             obs[role] = {
                 "actor": jnp.concatenate([f[s.name] for s in self.actor_slots]),
@@ -235,14 +222,14 @@ class PredatorPreyEnv:
 
     # --- contacts -------------------------------------------------------------------------
 
-    def _geom_contact_forces(self, data):
+    def _geom_contact_forces(self, model, data):
         """Per-geom summed contact normal and tangential force [N] -> ([ngeom], [ngeom])."""
         ngeom = self.mj_model.ngeom
         normal = jnp.zeros(ngeom)
         tangential = jnp.zeros(ngeom)
         contact = data._impl.contact
         for dim in self._contact_dims:
-            force, idx = mjx_support.contact_force_dim(self.model, data, dim)
+            force, idx = mjx_support.contact_force_dim(model, data, dim)
             geom = contact.geom[idx]
             active = contact.dist[idx] <= contact.includemargin[idx]
             fn = jnp.where(active, force[:, 0], 0.0)
@@ -254,9 +241,9 @@ class PredatorPreyEnv:
 
     # --- reset ----------------------------------------------------------------------------
 
-    def _episode_start(self, spawn):
-        """qpos, robots, histories and obs of a fresh episode in one env."""
-        qpos = self._spawn_qpos(spawn)
+    def _episode_start(self, spawn, layout):
+        """qpos, robots and histories of a fresh episode in one env."""
+        qpos = self._spawn_qpos(spawn, layout)
         qvel = jnp.zeros(self.mj_model.nv)
         robots = {role: _robot_state(qpos, qvel, self.ids.robot(role)) for role in ROLES}
         histories = {
@@ -265,16 +252,18 @@ class PredatorPreyEnv:
         }
         return qpos, qvel, robots, histories
 
-    def _reset_one(self, key, spawn):
-        key, spawn_key = jax.random.split(key)
+    def _reset_one(self, key, spawn, level_cap, layout=None):
+        key, layout_key, spawn_key = jax.random.split(key, 3)
+        if layout is None:
+            layout = self.terrain.sample_layout(layout_key, level_cap)
         if spawn is None:
-            spawn = self._sample_spawn(spawn_key)
-        qpos, qvel, robots, histories = self._episode_start(spawn)
+            spawn = self.terrain.sample_spawn(spawn_key, layout)
+        qpos, qvel, robots, histories = self._episode_start(spawn, layout)
         data = self._data_template.replace(qpos=qpos, qvel=qvel, ctrl=self._home_ctrl())
-        data = mjx.kinematics(self.model, data)
+        data = mjx.kinematics(self.terrain.apply(self.model, layout), data)
         step = jnp.zeros((), jnp.int32)
         no_contact = {role: jnp.zeros(4) for role in ROLES}
-        obs = self._observe(robots, histories, step, no_contact)
+        obs = self._observe(robots, histories, step, no_contact, layout)
         zeros12 = jnp.zeros(NUM_JOINTS)
         info = {
             "rng": key,
@@ -288,6 +277,8 @@ class PredatorPreyEnv:
             "truncated": jnp.zeros(()),
             "final_critic_obs": {role: obs[role]["critic"] for role in ROLES},
             "episode_length": jnp.zeros((), jnp.int32),
+            "layout": layout,
+            "level_cap": jnp.asarray(level_cap, jnp.int32),
         }
         reward = {role: {g: jnp.zeros(()) for g in ("shaping", "sparse", "regularization")} for role in ROLES}
         metrics = self._zero_metrics()
@@ -318,35 +309,52 @@ class PredatorPreyEnv:
         z = jnp.zeros(())
         return {
             "distance_m": z,
+            "terrain_level": jnp.zeros((), jnp.int32),
+            "at_level_cap": z,
             "planar_speed/predator": z,
             "planar_speed/prey": z,
             "episode_length": jnp.zeros((), jnp.int32),
         }
 
-    def _reset(self, key, spawn=None):
+    def _reset(self, key, spawn=None, level_cap=None, layout=None):
         """Batched reset: one PRNG key -> State with num_envs fresh episodes.
 
         spawn optionally fixes {"predator": (x, y, yaw), "prey": (x, y, yaw)}, each of shape
-        [3] (all envs) or [num_envs, 3].
+        [3] (all envs) or [num_envs, 3]. level_cap (scalar or [num_envs]) is the highest
+        terrain difficulty level a reset may draw; default: the config's difficulty. layout
+        optionally fixes the first episode's terrain layout (one env's layout, or batched over
+        envs; e.g. `terrain.custom_layout(...)`); later episodes draw theirs.
         """
         keys = jax.random.split(key, self.num_envs)
-        if spawn is None:
-            return jax.vmap(lambda k: self._reset_one(k, None))(keys)
-        spawn = {
-            role: jnp.broadcast_to(jnp.asarray(spawn[role], jnp.float32), (self.num_envs, 3))
-            for role in ROLES
-        }
-        return jax.vmap(self._reset_one)(keys, spawn)
+        cap = self.initial_level if level_cap is None else level_cap
+        cap = jnp.broadcast_to(jnp.asarray(cap, jnp.int32), (self.num_envs,))
+        if spawn is not None:
+            spawn = {
+                role: jnp.broadcast_to(jnp.asarray(spawn[role], jnp.float32), (self.num_envs, 3))
+                for role in ROLES
+            }
+        if layout is not None:
+            single = jax.eval_shape(lambda: self.terrain.sample_layout(jax.random.PRNGKey(0), 0))
+            layout = jax.tree_util.tree_map(
+                lambda x, s: jnp.broadcast_to(jnp.asarray(x, s.dtype), (self.num_envs, *s.shape)), layout, single
+            )
+        return jax.vmap(self._reset_one)(keys, spawn, cap, layout)
+
+    def set_level_cap(self, state: State, level_cap) -> State:
+        """The state with a new terrain level cap (scalar or [num_envs]); each env draws its
+        next layout under it at its next reset. A traced value: no recompile."""
+        cap = jnp.broadcast_to(jnp.asarray(level_cap, jnp.int32), (self.num_envs,))
+        return state.replace(info={**state.info, "level_cap": cap})
 
     # --- step -----------------------------------------------------------------------------
 
-    def _fell(self, robot: RobotState):
+    def _fell(self, robot: RobotState, layout):
         """eq. 16 (|g_x| or |g_y| past the threshold), plus two cases eq. 16 cannot see: an
         upside-down trunk (g_z > 0, where g_x = g_y = 0) and a collapsed one (too low)."""
         g = robot.gravity_body
         tilted = (jnp.abs(g[0]) > self.config.fall_gravity_xy) | (jnp.abs(g[1]) > self.config.fall_gravity_xy)
         inverted = g[2] > 0.0
-        low = robot.pos[2] - self.terrain.height(robot.pos[:2]) < self.config.fall_min_height_m
+        low = robot.pos[2] - self.terrain.height(layout, robot.pos[:2]) < self.config.fall_min_height_m
         return tilted | inverted | low
 
     def _step_one(self, state: State, actions):
@@ -360,9 +368,11 @@ class PredatorPreyEnv:
             target = jnp.clip(DEFAULT_JOINT_POS + cfg.action_scale_rad * a, self._joint_low, self._joint_high)
             ctrl = ctrl.at[self.ids.robot(role).actuators].set(target)
         data = state.data.replace(ctrl=ctrl)
+        layout = info["layout"]
+        model = self.terrain.apply(self.model, layout)
 
         def substep(d, _):
-            return mjx.step(self.model, d), None
+            return mjx.step(model, d), None
 
         data, _ = jax.lax.scan(substep, data, None, length=cfg.substeps)
 
@@ -374,9 +384,9 @@ class PredatorPreyEnv:
         # --- outcome ---
         events = {
             Outcome.CAUGHT: distance < cfg.capture_radius_m,
-            Outcome.SAFE_ZONE: self.terrain.in_safe_zone(robots["prey"].pos[:2]),
-            Outcome.PRED_FELL: self._fell(robots["predator"]),
-            Outcome.PREY_FELL: self._fell(robots["prey"]),
+            Outcome.SAFE_ZONE: self.terrain.in_safe_zone(layout, robots["prey"].pos[:2]),
+            Outcome.PRED_FELL: self._fell(robots["predator"], layout),
+            Outcome.PREY_FELL: self._fell(robots["prey"], layout),
             Outcome.TIMEOUT: step >= cfg.episode_steps,
         }
         outcome = jnp.asarray(Outcome.NONE, jnp.int32)
@@ -387,7 +397,7 @@ class PredatorPreyEnv:
         done = terminated | truncated
 
         # --- rewards ---
-        normal, tangential = self._geom_contact_forces(data)
+        normal, tangential = self._geom_contact_forces(model, data)
         foot_normal = {}
         reward, metrics = {}, {}
         time_to_go = (cfg.episode_steps - info["step"]) / cfg.episode_steps
@@ -427,14 +437,15 @@ class PredatorPreyEnv:
             role: jnp.concatenate([info["history"][role][1:], robots[role].proprio()[None]])
             for role in ROLES
         }
-        obs = self._observe(robots, histories, step, foot_normal)
+        obs = self._observe(robots, histories, step, foot_normal, layout)
 
-        # --- auto-reset of finished envs ---
-        rng, spawn_key = jax.random.split(info["rng"])
-        spawn = self._sample_spawn(spawn_key)
-        qpos0, qvel0, robots0, histories0 = self._episode_start(spawn)
+        # --- auto-reset of finished envs (a new layout under the env's level cap) ---
+        rng, layout_key, spawn_key = jax.random.split(info["rng"], 3)
+        layout0 = self.terrain.sample_layout(layout_key, info["level_cap"])
+        spawn = self.terrain.sample_spawn(spawn_key, layout0)
+        qpos0, qvel0, robots0, histories0 = self._episode_start(spawn, layout0)
         no_contact = {role: jnp.zeros(4) for role in ROLES}
-        obs0 = self._observe(robots0, histories0, jnp.zeros((), jnp.int32), no_contact)
+        obs0 = self._observe(robots0, histories0, jnp.zeros((), jnp.int32), no_contact, layout0)
 
         def pick(fresh, current):
             return jax.tree_util.tree_map(lambda f, c: jnp.where(done, f, c), fresh, current)
@@ -461,8 +472,12 @@ class PredatorPreyEnv:
             "truncated": truncated.astype(jnp.float32),
             "final_critic_obs": {role: obs[role]["critic"] for role in ROLES},
             "episode_length": step,
+            "layout": pick(layout0, layout),
+            "level_cap": info["level_cap"],
         }
         metrics["distance_m"] = distance
+        metrics["terrain_level"] = layout["level"]
+        metrics["at_level_cap"] = (layout["level"] == info["level_cap"]).astype(jnp.float32)
         metrics["episode_length"] = step
         return State(
             data=data,

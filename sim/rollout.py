@@ -90,7 +90,7 @@ def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, d
                 outcome=next_state.outcome,
                 metrics={
                     k: next_state.metrics[k]
-                    for k in ("planar_speed/predator", "planar_speed/prey", "distance_m")
+                    for k in ("planar_speed/predator", "planar_speed/prey", "distance_m", "terrain_level", "at_level_cap")
                 },
             )
             return next_state, step_out
@@ -110,6 +110,31 @@ def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, d
         return env_state, trajectory
 
     return rollout
+
+
+def terrain_stats(traj: Trajectory, num_levels: int) -> dict[str, jax.Array]:
+    """The terrain difficulty distribution of one rollout and what the curriculum judges
+    (sim/curriculum.py): outcome counts, steps and mean speed (instinct shaping) reward of
+    each role, only over steps on layouts at the env's level cap (`cap/...`). Scalars."""
+    from sim.outcome import Outcome
+
+    ended = traj.terminated + traj.truncated > 0
+    at_cap = traj.metrics["at_level_cap"] > 0
+    stats = {
+        f"cap/episodes/{o.name.lower()}": jnp.sum(ended & at_cap & (traj.outcome == o)).astype(jnp.float32)
+        for o in Outcome
+        if o != Outcome.NONE
+    }
+    cap_steps = jnp.sum(at_cap).astype(jnp.float32)
+    stats["cap/steps"] = cap_steps
+    for role in ROLES:
+        shaping = traj.roles[role].reward[..., 0]
+        stats[f"cap/reward/{role}/shaping"] = jnp.sum(jnp.where(at_cap, shaping, 0.0)) / jnp.maximum(cap_steps, 1.0)
+    level = traj.metrics["terrain_level"]
+    stats["terrain/level_mean"] = level.mean()
+    for i in range(num_levels):
+        stats[f"terrain/level_share/{i}"] = jnp.mean(level == i)
+    return stats
 
 
 @flax.struct.dataclass

@@ -14,6 +14,13 @@ Collision filtering is done with contype / conaffinity bits (a pair collides whe
 | feet      | 0       | FLOOR       | floor                             |
 | calves    | 0       | WALL        | walls                             |
 | trunks    | TRUNK   | FLOOR|WALL|TRUNK | floor, walls, the other trunk  |
+| terrain boxes | TERRAIN | 0       | feet, trunk proxies (constrained family) |
+| trunk proxies | 0     | TERRAIN     | terrain boxes                     |
+
+Terrain families with per-env geometry (sim/terrain/) add `terrain_boxes` static box geoms and
+a visual safe-zone marker; the env moves and resizes them per env. Against terrain boxes each
+trunk is two spheres (sphere-box runs ~1.3x faster than box-box in MJX) and the calves do not
+collide (feet and trunk already stop a robot at a wall; calf-box pairs would add 8 per box).
 
 No robot geom collides with a geom of its own robot (calves and feet carry no contype, and a
 robot has one trunk geom), so self-collision is off without exclude lists. Thighs and hips are
@@ -43,6 +50,9 @@ GO2_XML = pathlib.Path(__file__).resolve().parent.parent / "assets" / "go2" / "g
 FLOOR_BIT = 1
 WALL_BIT = 2
 TRUNK_BIT = 8
+TERRAIN_BIT = 16
+TRUNK_PROXY_SPHERES = ((-0.13, 0.0, 0.0), (0.13, 0.0, 0.0))
+TRUNK_PROXY_RADIUS_M = 0.06
 
 # Standing pose per leg (abduction, hip, knee) in rad, the Go2 "home" pose.
 DEFAULT_LEG_POSE = (0.0, 0.9, -1.8)
@@ -96,7 +106,7 @@ class SceneIds:
         return getattr(self, role)
 
 
-def _go2_spec() -> mujoco.MjSpec:
+def _go2_spec(terrain: bool = False) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_file(str(GO2_XML))
     # The home key would be duplicated by attaching two robots; the env writes poses itself.
     for key in list(spec.keys):
@@ -106,13 +116,23 @@ def _go2_spec() -> mujoco.MjSpec:
         if name == "trunk":
             geom.contype, geom.conaffinity = TRUNK_BIT, FLOOR_BIT | WALL_BIT | TRUNK_BIT
         elif name.endswith("_foot"):
-            geom.contype, geom.conaffinity = 0, FLOOR_BIT
+            geom.contype, geom.conaffinity = 0, FLOOR_BIT | (TERRAIN_BIT if terrain else 0)
         elif name.endswith("_calf"):
             geom.contype, geom.conaffinity = 0, WALL_BIT
+    if terrain:
+        trunk = spec.body("trunk")
+        for i, pos in enumerate(TRUNK_PROXY_SPHERES):
+            # Collision-only (alpha 0: renderers and mjx.ray skip it); the trunk's explicit
+            # inertial keeps the mass unchanged.
+            trunk.add_geom(
+                name=f"trunk_proxy_{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                size=[TRUNK_PROXY_RADIUS_M, 0, 0], pos=list(pos), contype=0, conaffinity=TERRAIN_BIT,
+                condim=1, rgba=[0, 0, 0, 0], group=3, material="",
+            )
     return spec
 
 
-def _arena_spec(arena: ArenaConfig) -> mujoco.MjSpec:
+def _arena_spec(arena: ArenaConfig, terrain_boxes: int = 0, max_geom_pairs: int = -1) -> mujoco.MjSpec:
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
     spec.modelname = "pounce_flat_arena"
@@ -125,11 +145,15 @@ def _arena_spec(arena: ArenaConfig) -> mujoco.MjSpec:
     spec.option.impratio = go2.option.impratio
     spec.option.disableflags = go2.option.disableflags
     spec.add_numeric(name="max_contact_points", data=[arena.max_contact_points])
+    if max_geom_pairs > 0:
+        spec.add_numeric(name="max_geom_pairs", data=[max_geom_pairs])
 
     spec.add_material(name="floor", rgba=[0.55, 0.6, 0.55, 1.0])
     spec.add_material(name="wall", rgba=[0.75, 0.72, 0.65, 1.0])
     spec.add_material(name="predator", rgba=[0.8, 0.2, 0.15, 1.0])
     spec.add_material(name="prey", rgba=[0.15, 0.35, 0.85, 1.0])
+    spec.add_material(name="terrain", rgba=[0.62, 0.55, 0.45, 1.0])
+    spec.add_material(name="safe_zone", rgba=[0.2, 0.8, 0.3, 0.35])
 
     world = spec.worldbody
     world.add_light(pos=[0, 0, 6], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
@@ -152,15 +176,27 @@ def _arena_spec(arena: ArenaConfig) -> mujoco.MjSpec:
             name=name, type=mujoco.mjtGeom.mjGEOM_PLANE, pos=pos, quat=quat, size=size,
             material="wall", contype=WALL_BIT, conaffinity=0, condim=1,
         )
+    # Terrain slots start parked under the floor; the env writes each env's layout into them.
+    for i in range(terrain_boxes):
+        world.add_geom(
+            name=f"terrain/box_{i:02d}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.01, 0.01],
+            pos=[0, 0, -5.0], material="terrain", contype=TERRAIN_BIT, conaffinity=0, condim=1,
+            friction=[0.8, 0.02, 0.01],
+        )
+    if terrain_boxes:
+        world.add_geom(
+            name="terrain/safe_zone", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.5, 0.5, 0.002],
+            pos=[0, 0, -5.0], material="safe_zone", contype=0, conaffinity=0, group=2,
+        )
     return spec
 
 
-def build_spec(arena: ArenaConfig = ArenaConfig()) -> mujoco.MjSpec:
-    """The composed scene spec: arena + two Go2s with prefixes `pred/` and `prey/`."""
-    spec = _arena_spec(arena)
+def build_spec(arena: ArenaConfig = ArenaConfig(), terrain_boxes: int = 0, max_geom_pairs: int = -1) -> mujoco.MjSpec:
+    """The composed scene spec: arena (+ terrain slots) + two Go2s as `pred/` and `prey/`."""
+    spec = _arena_spec(arena, terrain_boxes, max_geom_pairs)
     for role, x in (("predator", -1.0), ("prey", 1.0)):
         frame = spec.worldbody.add_frame(pos=[x, 0.0, 0.0])
-        spec.attach(_go2_spec(), prefix=ROBOT_PREFIX[role], frame=frame)
+        spec.attach(_go2_spec(terrain=terrain_boxes > 0), prefix=ROBOT_PREFIX[role], frame=frame)
         spec.geom(ROBOT_PREFIX[role] + "trunk").material = role
     return spec
 
@@ -209,9 +245,10 @@ def scene_ids(model: mujoco.MjModel) -> SceneIds:
 
 
 @functools.lru_cache(maxsize=4)
-def build_model(arena: ArenaConfig = ArenaConfig()) -> tuple[mujoco.MjModel, SceneIds]:
-    """Compiles the scene once per arena config (cached: the MjModel is treated as read-only)."""
-    model = build_spec(arena).compile()
+def build_model(arena: ArenaConfig = ArenaConfig(), terrain_boxes: int = 0,
+                max_geom_pairs: int = -1) -> tuple[mujoco.MjModel, SceneIds]:
+    """Compiles the scene once per (arena, terrain slots) (cached: the MjModel is read-only)."""
+    model = build_spec(arena, terrain_boxes, max_geom_pairs).compile()
     return model, scene_ids(model)
 
 

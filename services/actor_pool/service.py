@@ -27,8 +27,10 @@ from __future__ import annotations
 import collections
 import dataclasses
 import hashlib
+import json
 import logging
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -37,7 +39,9 @@ import time
 from typing import Any
 
 from services.common.config import EnvSection, RunSection, load_toml
+from services.common.files import write_atomic
 from services.common.zenoh_session import ZenohConfig
+from sim.terrain.config import CurriculumConfig
 
 log = logging.getLogger("pounce.actor_pool")
 
@@ -63,6 +67,9 @@ class ActorPoolConfig:
     """After a matchmaking query nobody answered, play same-era this long before asking again."""
     opponent_cache: int = 8
     """League opponents' params kept in memory (by blob sha256)."""
+    state_dir: str = "runs/{run}/actor_pool"
+    """Where each worker keeps its terrain curriculum level (curriculum-w<i>.json), so a
+    restarted pool never demotes."""
     devices: tuple[str, ...] = ()
     """Cards for the workers, round-robin (worker i: CUDA_VISIBLE_DEVICES = devices[i % n]);
     empty: every worker sees what the pool sees."""
@@ -78,10 +85,11 @@ class ActorPoolFile:
     zenoh: ZenohConfig = ZenohConfig()
     env: EnvSection = EnvSection()
     actor_pool: ActorPoolConfig = ActorPoolConfig()
+    curriculum: CurriculumConfig = CurriculumConfig()
 
 
 def load_actor_pool_file(path, overrides=None) -> ActorPoolFile:
-    return load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool"))
+    return load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool", "curriculum"))
 
 
 class Worker:
@@ -91,17 +99,18 @@ class Worker:
         import jax
 
         from services.common.plumbing import Rejections
-        from sim import SIM_VERSION, compact, make_env
+        from sim import SIM_VERSION, compact
         from sim.env import ROLE_ONE_HOT
         from sim.networks import PolicyNetworks, policy_params
-        from sim.rollout import make_rollout
+        from sim.curriculum import Curriculum
+        from sim.rollout import make_rollout, terrain_stats
         from sim.scene import ROLES
 
         self.jax, self.compact, self.ROLES, self.sim_version = jax, compact, ROLES, SIM_VERSION
         self.file, self.cfg, self.index, self.stop = file, file.actor_pool, index, stop
         self.run = file.run.name
         self.actor_id = f"w{index}-{os.getpid()}"
-        self.env = make_env(file.env.terrain, obs=file.env.obs, num_envs=self.cfg.num_envs)
+        self.env = file.env.make(self.cfg.num_envs)
         self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
         self.layouts = {r: compact.Layout(self.env.config.observation, file.env.obs, ROLE_ONE_HOT[r]) for r in ROLES}
@@ -116,9 +125,17 @@ class Worker:
                 out[role] = compact.with_behaviour_log_prob(self.layouts[role], c, self.networks, params_by_role[role])
             ended = traj.terminated + traj.truncated > 0
             counts = {name: jax.numpy.sum(ended & (traj.outcome == code)) for name, code in _OUTCOME_CODES.items()}
-            return env_state, out, counts
+            return env_state, out, counts, terrain_stats(traj, self.env.terrain.num_levels)
 
         self.step = jax.jit(act_and_compact)
+        # The terrain curriculum of this worker's envs, persisted so a restart never demotes.
+        self.curriculum = Curriculum(file.curriculum, self.env.terrain.num_levels, self.env.initial_level)
+        self.curriculum_path = pathlib.Path(self.cfg.state_dir.format(run=self.run)) / f"curriculum-w{index}.json"
+        if self.curriculum_path.is_file():
+            try:
+                self.curriculum.load_state_dict(json.loads(self.curriculum_path.read_text()))
+            except (ValueError, KeyError, TypeError) as err:
+                log.warning("ignoring unreadable %s: %s", self.curriculum_path, err)
         self.rejected = Rejections(f"actor[{self.actor_id}]")
         self.latest: dict[str, tuple] = {}  # role -> (version, checkpoint_id, params)
         self.lock = threading.Lock()
@@ -228,14 +245,15 @@ class Worker:
             league = LeagueClient(session, self.run, timeout_s=10.0)
             status = declare_status(session, keys.status(self.run, "actor", self.actor_id),
                                     lambda: {"service": "actor", "counters": dict(self.counters),
-                                             "rejected": self.rejected.snapshot()})
+                                             "rejected": self.rejected.snapshot(),
+                                             "curriculum": self.curriculum.state_dict()})
             token = session.liveliness().declare_token(keys.alive(self.run, "actor", self.actor_id))
             try:
                 if not self.wait_for_params(session):
                     return
                 key = jax.random.PRNGKey(self.cfg.seed * 1000 + self.index)
                 key, reset_key = jax.random.split(key)
-                env_state = self.env.reset(reset_key)
+                env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
                 unreported: list[dict] = []
                 assignment, rollouts_left = SAME_ERA, 0
                 while not self.stop.is_set():
@@ -244,7 +262,7 @@ class Worker:
                         if new.frozen_id != assignment.frozen_id:
                             # a new opponent: fresh episodes, so each reported one had a single opponent
                             key, reset_key = jax.random.split(key)
-                            env_state = self.env.reset(reset_key)
+                            env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
                         assignment, rollouts_left = new, self.cfg.assignment_rollouts
                         self.counters["assignments_league" if new.frozen_id else "assignments_same_era"] += 1
                     rollouts_left -= 1
@@ -254,15 +272,22 @@ class Worker:
                         snapshot[assignment.frozen_role] = (-1, assignment.frozen_id, assignment.frozen_params)
                     params = {r: snapshot[r][2] for r in self.ROLES}
                     key, k = jax.random.split(key)
-                    env_state, out, counts = self.step(params, env_state, k)
+                    env_state, out, counts, terrain = self.step(params, env_state, k)
                     self.sequence += 1
+                    terrain = {name: float(v) for name, v in jax.device_get(terrain).items()}
+                    if self.curriculum.observe(terrain):
+                        env_state = self.env.set_level_cap(env_state, self.curriculum.level)
+                        write_atomic(self.curriculum_path, json.dumps(self.curriculum.state_dict()).encode())
+                        log.info("terrain curriculum promoted to level %d", self.curriculum.level)
+                    level_share = [terrain[f"terrain/level_share/{i}"] for i in range(self.env.terrain.num_levels)]
                     for role in assignment.learning:
                         opponent = "prey" if role == "predator" else "predator"
                         msg = wire.Message(
                             kind="trajectory", role=role, arrays=self.compact.to_arrays(jax.device_get(out[role])),
                             param_version=snapshot[role][0], opponent_checkpoint=snapshot[opponent][1],
                             actor_id=self.actor_id, sequence=self.sequence,
-                            meta={"opponent_version": snapshot[opponent][0], "assignment": assignment.kind},
+                            meta={"opponent_version": snapshot[opponent][0], "assignment": assignment.kind,
+                                  "terrain_level_cap": self.curriculum.level, "terrain_level_share": level_share},
                         )
                         payload = wire.encode(msg)
                         publishers[role].put(payload)

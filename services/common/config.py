@@ -14,6 +14,8 @@ import types
 import typing
 from typing import Any, TypeVar
 
+from sim.terrain.config import ConstrainedConfig
+
 T = TypeVar("T")
 
 
@@ -134,3 +136,16 @@ class EnvSection:
 
     terrain: str = "flat"
     obs: str = "privileged"
+    difficulty: float = 0.0
+    """Starting terrain difficulty in [0, 1] (the constrained family's level cap at reset)."""
+    constrained: ConstrainedConfig = ConstrainedConfig()
+    """[env.constrained]: the constrained family's layout bank and generator settings."""
+    episode_steps: int = 1000
+    """T_max in policy steps (the paper's 1000 = 20 s)."""
+
+    def make(self, num_envs: int):
+        """The env this section describes (every service builds its env through here)."""
+        from sim import make_env
+
+        return make_env(self.terrain, obs=self.obs, num_envs=num_envs, difficulty=self.difficulty,
+                        constrained=self.constrained, episode_steps=self.episode_steps)

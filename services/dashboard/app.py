@@ -14,6 +14,7 @@ link per step, motion traces, the per-step scalars), laid out by one blueprint.
 
 from __future__ import annotations
 
+import json
 import logging
 import pathlib
 import signal
@@ -90,6 +91,23 @@ def log_geometry(rec: rr.RecordingStream, model) -> None:
             rec.log(path, rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], colors=[rgba], fill_mode="solid"), static=True)
 
 
+def log_terrain(rec: rr.RecordingStream, layout_json: str | None) -> None:
+    """A recorded match's terrain layout (services.evaluator.recording.layout_json): its boxes
+    under world/terrain and the safe zone, static. Nothing for a terrain without geometry."""
+    layout = json.loads(layout_json) if layout_json else {}
+    boxes = layout.get("boxes", [])
+    if boxes:
+        rec.log("world/terrain", rr.Boxes3D(
+            centers=[b["centre"] for b in boxes], half_sizes=[b["half"] for b in boxes],
+            quaternions=[rr.Quaternion(xyzw=[*b["quat"][1:], b["quat"][0]]) for b in boxes],
+            colors=[[158, 140, 115]], fill_mode="solid"), static=True)
+    if "zone" in layout:
+        x0, y0, x1, y1 = layout["zone"]
+        rec.log("world/safe_zone", rr.Boxes3D(centers=[[(x0 + x1) / 2, (y0 + y1) / 2, 0.002]],
+                                              half_sizes=[[(x1 - x0) / 2, (y1 - y0) / 2, 0.002]],
+                                              colors=[[50, 200, 80, 90]], fill_mode="solid"), static=True)
+
+
 def log_match(rec: rr.RecordingStream, match: dict[str, Any], dt_s: float) -> None:
     """A recording (services.evaluator.recording.read_match) on the match timeline."""
     traces: dict[str, list] = {"pred": [], "prey": []}
@@ -114,19 +132,19 @@ def log_match(rec: rr.RecordingStream, match: dict[str, Any], dt_s: float) -> No
 def replay(source: str, out: str | None, file: DashboardFile) -> pathlib.Path | None:
     """A recorded match into an .rrd (with `out`) or into a running dashboard."""
     from services.evaluator.recording import read_match
-    from sim import make_env
 
     path = pathlib.Path(source)
     if not path.is_file():
         path = _recording_of(source, file)
     match = read_match(path)
-    env = make_env(file.env.terrain, obs=file.env.obs, num_envs=1)
+    env = file.env.make(1)
     rec = rr.RecordingStream("pounce_replay", recording_id=path.stem)
     if out:
         rec.save(out, default_blueprint=blueprint())
     else:
         rec.connect_grpc(f"rerun+http://127.0.0.1:{file.dashboard.grpc_port}/proxy", default_blueprint=blueprint())
     log_geometry(rec, env.mj_model)
+    log_terrain(rec, match["metadata"].get("terrain_layout"))
     log_match(rec, match, env.ctrl_dt_s)
     rec.flush()
     rec.disconnect()
@@ -170,10 +188,9 @@ class Dashboard:
     def serve(self):
         from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
         from services.common.zenoh_session import open_session
-        from sim import make_env
 
         self.start_server()
-        env = make_env(self.file.env.terrain, obs=self.file.env.obs, num_envs=1)
+        env = self.file.env.make(1)
         rec = rr.RecordingStream("pounce_dashboard", recording_id=f"dashboard-{self.run}")
         url = f"rerun+http://127.0.0.1:{self.cfg.grpc_port}/proxy"
         for _ in range(50):  # the server takes a moment to listen
@@ -240,7 +257,9 @@ class Dashboard:
         new = [f for f in files if f.name not in self.shown]
         if new:
             latest = new[-1]  # only the newest match is shown in 3D; older ones stay one replay away
-            log_match(rec, read_match(latest), dt_s)
+            match = read_match(latest)
+            log_terrain(rec, match["metadata"].get("terrain_layout"))
+            log_match(rec, match, dt_s)
             self.shown.update(f.name for f in new)
 
 

@@ -6,7 +6,8 @@ One file per match, `<dir>/<match>.mcap`:
 - `/match/step` — `pounce.MatchStep`, one per step: distance, both planar speeds, both rewards
   (a small message of our own, built from a descriptor at import: Foxglove's schemas have no
   plain scalar message, and every numeric field of it plots in both viewers);
-- metadata `match`: checkpoint ids, seeds, sim version, outcome, episode length.
+- metadata `match`: checkpoint ids, seeds, sim version, outcome, episode length, and the
+  lane's terrain layout as JSON (`terrain_layout`: live boxes and the safe zone).
 
 Written to `<match>.mcap.tmp` and renamed when finished, so a stopped evaluator never leaves a
 half-written file under the recording's name. No `rerun` import here: this runs in the evaluator.
@@ -14,6 +15,7 @@ half-written file under the recording's name. No `rerun` import here: this runs 
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 from typing import Any
@@ -89,6 +91,20 @@ def write_match(path: str | os.PathLike, model: mujoco.MjModel, qpos: np.ndarray
         os.fsync(f.fileno())
     os.replace(tmp, path)
     return path
+
+
+def layout_json(layout: dict[str, Any]) -> str:
+    """One env's terrain layout (sim/terrain) as JSON for the recording's metadata: the live
+    boxes (centre, quat, half sizes) and the safe zone; "{}" for a terrain without geometry."""
+    if "centre" not in layout:
+        return "{}"
+    live = np.asarray(layout["centre"])[:, 2] > -1.0  # parked slots sit 5 m under the floor
+    return json.dumps({
+        "level": int(layout["level"]),
+        "boxes": [{"centre": np.round(c, 5).tolist(), "quat": np.round(q, 6).tolist(), "half": np.round(h, 5).tolist()}
+                  for c, q, h, keep in zip(layout["centre"], layout["quat"], layout["half"], live) if keep],
+        "zone": np.round(np.asarray(layout["zone"]), 5).tolist(),
+    })
 
 
 def read_match(path: str | os.PathLike) -> dict[str, Any]:

@@ -123,14 +123,13 @@ class Evaluator:
     def __init__(self, file: EvaluatorFile):
         import jax
 
-        from sim import make_env
         from sim.networks import PolicyNetworks, policy_params
         from sim.rollout import make_match_runner
 
         self.jax, self.file, self.cfg = jax, file, file.evaluator
         self.run = file.run.name
         self.groups = self.cfg.cells_per_round
-        self.env = make_env(file.env.terrain, obs=file.env.obs, num_envs=self.groups * self.cfg.episodes_per_cell)
+        self.env = file.env.make(self.groups * self.cfg.episodes_per_cell)
         self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
         self.reset = jax.jit(self.env.reset)
@@ -213,13 +212,15 @@ class Evaluator:
         seeds = [self.cfg.seed, self.round]
         key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), self.round)
         reset_key, run_key = jax.random.split(key)
-        _, res = self.runner(params, self.reset(reset_key), run_key)
+        start = self.reset(reset_key)
+        _, res = self.runner(params, start, run_key)
         res = jax.device_get(res)
         seconds = time.monotonic() - t0
 
         results = self._results(cells, predators, preys, res, seeds)
         if self._record_this_round():
-            results[0]["recording"] = str(self._record(results[0], res, seeds))
+            lane0 = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), jax.device_get(start.info["layout"]))
+            results[0]["recording"] = str(self._record(results[0], res, seeds, lane0))
         league.report_results(results)
         self._ensure_elo(by_role)
         for r in results:  # the local copy of the matrix, for this round's ratings
@@ -304,8 +305,9 @@ class Evaluator:
             return True
         return bool(self.cfg.record_every) and self.round % self.cfg.record_every == 0
 
-    def _record(self, result, res, seeds) -> pathlib.Path:
-        """The round's first lane (first episode of its first cell) as an MCAP file."""
+    def _record(self, result, res, seeds, layout) -> pathlib.Path:
+        """The round's first lane (first episode of its first cell) as an MCAP file, with
+        that lane's terrain layout (what a replay draws)."""
         from services.evaluator import recording
 
         length = int(res.length[0])
@@ -317,7 +319,8 @@ class Evaluator:
             {"run": self.run, "result_id": result["result_id"], "predator_ckpt": result["predator_ckpt"],
              "prey_ckpt": result["prey_ckpt"], "seeds": [*seeds, 0, 0], "sim_version": result["sim_version"],
              "outcome": outcome, "episode_steps": length, "deterministic": self.cfg.deterministic,
-             "terrain": self.file.env.terrain, "obs": self.file.env.obs},
+             "terrain": self.file.env.terrain, "obs": self.file.env.obs,
+             "terrain_layout": recording.layout_json(layout)},
         )
         self.counters["recordings"] += 1
         return path

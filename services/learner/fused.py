@@ -28,10 +28,11 @@ from services.common import checkpoint
 from services.common import config as config_lib
 from services.common.config import EnvSection
 from services.learner import ppo
-from sim import make_env
+from sim.curriculum import Curriculum
+from sim.terrain.config import CurriculumConfig
 from sim.networks import PolicyNetworks, policy_params
 from sim.outcome import Outcome
-from sim.rollout import make_rollout
+from sim.rollout import make_rollout, terrain_stats
 from sim.scene import ROLES
 
 
@@ -55,6 +56,7 @@ class FusedConfig:
     train: TrainSection = TrainSection()
     env: EnvSection = EnvSection()
     ppo: ppo.PPOConfig = ppo.PPOConfig()
+    curriculum: CurriculumConfig = CurriculumConfig()
 
     def __post_init__(self):
         if self.train.num_envs < 1 or self.train.horizon < 1 or self.train.iterations < 0:
@@ -66,14 +68,17 @@ class FusedConfig:
             )
 
 
-def episode_stats(traj) -> dict[str, jax.Array]:
-    """Outcome counts and speeds of one rollout (device side, scalars)."""
+def episode_stats(traj, num_levels: int = 1) -> dict[str, jax.Array]:
+    """Outcome counts, speeds and the terrain difficulty distribution of one rollout (device
+    side, scalars). `cap/...` counts only steps on layouts at the env's level cap: what the
+    curriculum judges."""
     ended = traj.terminated + traj.truncated > 0
     stats = {
         f"episodes/{o.name.lower()}": jnp.sum(ended & (traj.outcome == o)).astype(jnp.float32)
         for o in Outcome
         if o != Outcome.NONE
     }
+    stats.update(terrain_stats(traj, num_levels))
     for role in ROLES:
         stats[f"planar_speed/{role}"] = traj.metrics[f"planar_speed/{role}"].mean()
     stats["distance_m"] = traj.metrics["distance_m"].mean()
@@ -101,13 +106,14 @@ class FusedTrainer:
     def __init__(self, cfg: FusedConfig):
         self.cfg = cfg
         t = cfg.train
-        self.env = make_env(cfg.env.terrain, obs=cfg.env.obs, num_envs=t.num_envs)
+        self.env = cfg.env.make(t.num_envs)
         self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
         self.rollout = make_rollout(self.env, self.networks, t.horizon)
         self.run_dir = pathlib.Path(t.run_dir)
         self.checkpoint_dir = self.run_dir / "checkpoints"
         self.iteration_fn = jax.jit(self._iteration)
         self.env_steps_per_iteration = t.num_envs * t.horizon
+        self.curriculum = Curriculum(cfg.curriculum, self.env.terrain.num_levels, self.env.initial_level)
 
     def init_learners(self, key):
         k = dict(zip(ROLES, jax.random.split(key, len(ROLES))))
@@ -117,7 +123,7 @@ class FusedTrainer:
         k_rollout, *k_update = jax.random.split(key, 1 + len(ROLES))
         params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
         env_state, traj = self.rollout(params_by_role, env_state, k_rollout)
-        metrics = episode_stats(traj)
+        metrics = episode_stats(traj, self.env.terrain.num_levels)
         new_learners = {}
         for role, k in zip(ROLES, k_update):
             new_learners[role], m = ppo.update(
@@ -140,6 +146,7 @@ class FusedTrainer:
                 "env_steps": env_steps,
                 "config": config_lib.to_mapping(self.cfg),
                 "kind": "fused",
+                "curriculum": self.curriculum.state_dict(),
             }
             checkpoint.save(paths[role], learners[role], metadata)
         return paths
@@ -167,12 +174,15 @@ class FusedTrainer:
         if resume:
             learners, metadata = self.restore(init_key)
             start_iteration, env_steps = metadata["iteration"], metadata["env_steps"]
+            if "curriculum" in metadata:
+                self.curriculum.load_state_dict(metadata["curriculum"])
         else:
             learners = self.init_learners(init_key)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # Each iteration's keys come from (seed, iteration), so a resumed run continues the
         # same random stream it would have had.
-        env_state = self.env.reset(jax.random.fold_in(key, 10_000_000 + start_iteration))
+        env_state = self.env.reset(jax.random.fold_in(key, 10_000_000 + start_iteration),
+                                   level_cap=self.curriculum.level)
 
         stop = {"signal": None}
         previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -196,12 +206,16 @@ class FusedTrainer:
                     metrics = jax.device_get(metrics)
                     elapsed = time.perf_counter() - window_start
                     last = summarize({k: float(np.asarray(v)) for k, v in metrics.items()})
+                    if self.curriculum.observe(last):
+                        env_state = self.env.set_level_cap(env_state, self.curriculum.level)
                     last.update(
                         iteration=iteration,
                         env_steps=env_steps,
                         env_steps_per_s=window_steps / elapsed,
                         time=time.time(),
                     )
+                    last["curriculum/level"] = self.curriculum.level
+                    last["curriculum/difficulty"] = float(self.env.terrain.difficulty_of(self.curriculum.level))
                     with open(self.run_dir / "metrics.jsonl", "a") as f:
                         f.write(json.dumps(last, allow_nan=True) + "\n")
                     progress_bar.update(iteration, last)
@@ -238,7 +252,7 @@ class _Progress:
         line = (
             f"{m['env_steps_per_s']:9.0f} env-steps/s  fail {m['locomotion_failure_rate']:.2f}  "
             f"prey-win {m['prey_win_rate']:.2f}  v_pred {m['planar_speed/predator']:.2f}  "
-            f"v_prey {m['planar_speed/prey']:.2f} m/s"
+            f"v_prey {m['planar_speed/prey']:.2f} m/s  level {m['curriculum/level']}"
         )
         self.progress.update(self.task, completed=iteration, line=line)
 

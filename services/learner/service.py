@@ -99,6 +99,7 @@ class Learner:
                          "checkpoints_registered": 0}
         self.lags: list[int] = []
         self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
+        self.terrain: dict[str, dict] = {}  # actor id -> its latest terrain level share and cap
         self.stop = threading.Event()
         self._update = jax.jit(self._update_fn)
 
@@ -166,6 +167,7 @@ class Learner:
         except ValueError as err:
             self.rejected("bad_shape", str(err))
             return None
+        self._note_terrain(msg)
         lag = version - msg.param_version
         if lag > self.cfg.max_policy_lag or lag < 0:
             self.counters["dropped_stale"] += 1
@@ -173,11 +175,30 @@ class Learner:
         self.lags.append(lag)
         return c, lag
 
+    def _note_terrain(self, msg):
+        """Each actor's latest terrain difficulty distribution and level cap (from the
+        trajectory's meta; malformed values are ignored, they carry no training data)."""
+        share, cap = msg.meta.get("terrain_level_share"), msg.meta.get("terrain_level_cap")
+        if isinstance(share, list) and 0 < len(share) <= 64 and all(isinstance(x, (int, float)) for x in share):
+            self.terrain[msg.actor_id] = {"level_share": [float(x) for x in share],
+                                          "level_cap": cap if isinstance(cap, int) else None}
+            while len(self.terrain) > 256:  # bounded: long-gone actors drop out first
+                self.terrain.pop(next(iter(self.terrain)))
+
+    def terrain_summary(self):
+        """The difficulty distribution of the trajectories it learns from: the mean of the
+        actors' latest level shares, and each actor's level cap."""
+        rows = [t["level_share"] for t in self.terrain.values()]
+        if not rows or len({len(r) for r in rows}) != 1:
+            return {}
+        return {"level_share": [round(sum(col) / len(rows), 4) for col in zip(*rows)],
+                "level_cap": {a: t["level_cap"] for a, t in self.terrain.items()}}
+
     def status(self):
         lags = sorted(self.lags[-1000:])
         return {"service": "learner", "role": self.role, "counters": dict(self.counters),
                 "rejected": self.rejected.snapshot(), "median_policy_lag": lags[len(lags) // 2] if lags else None,
-                "metrics": self.metrics}
+                "metrics": self.metrics, "terrain": self.terrain_summary()}
 
     # --- the loop ---
 
@@ -236,8 +257,9 @@ class Learner:
                     if self.counters["updates"] % 10 == 1:
                         m = jax.device_get(metrics)
                         self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
-                        log.info("%s v%d  value loss %.3f  kl %.4f", self.role, version,
-                                 float(m["loss/value"]), float(m["ppo/approx_kl"]))
+                        log.info("%s v%d  value loss %.3f  kl %.4f  terrain %s", self.role, version,
+                                 float(m["loss/value"]), float(m["ppo/approx_kl"]),
+                                 self.terrain_summary().get("level_share", "-"))
             finally:
                 if self.counters["updates"]:
                     self.save(state, env_steps, None, checkpoint_id)

@@ -34,8 +34,13 @@ db_url = "sqlite:///{tmp}/league.sqlite"
 blob_dir = "{tmp}/blobs"
 endpoint = "{self.endpoint}"
 [env]
-terrain = "flat"
+terrain = "constrained"
 obs = "privileged"
+difficulty = 0.5
+[env.constrained]
+levels = 3
+layouts_per_level = 4
+spawn_pairs = 4
 [learner]
 checkpoint_dir = "{tmp}/learner_{{role}}"
 checkpoint_every = 2
@@ -48,6 +53,7 @@ horizon = 8
 max_truncated = 8
 assignment_rollouts = 2
 match_retry_s = 1.0
+state_dir = "{tmp}/actor_pool"
 [ppo]
 minibatches = 4
 """)
@@ -138,6 +144,10 @@ def test_trajectories_reach_the_learners_and_new_params_come_back(stack):
     learners, _ = statuses_of(stack)
     assert learners["predator"]["counters"]["trajectories"] >= 3
     assert learners["prey"]["median_policy_lag"] is not None and learners["prey"]["median_policy_lag"] <= 8
+    # The constrained terrain's difficulty distribution reaches the learners (3 levels, cap 1).
+    terrain = learners["predator"]["terrain"]
+    assert len(terrain["level_share"]) == 3 and abs(sum(terrain["level_share"]) - 1.0) < 1e-3, terrain
+    assert terrain["level_share"][2] == 0.0 and set(terrain["level_cap"].values()) == {1}, terrain
     from services.common.league_client import LeagueClient
 
     roles = {c["role"] for c in LeagueClient(stack.session, "t").checkpoints()}

@@ -33,8 +33,13 @@ def match(tmp_path_factory):
     _, res = runner(params, env.reset(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
     res = jax.device_get(res)
     length = int(res.length[0])
+    # A constrained-terrain lane's layout: one wall (the second slot is parked) and a safe zone.
+    layout = {"level": 3, "centre": np.array([[1.0, 0.0, 0.3], [0.0, 0.0, -5.0]]),
+              "quat": np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]), "half": np.array([[0.06, 1.0, 0.3], [0.01] * 3]),
+              "zone": np.array([3.6, 3.6, 5.0, 5.0])}
     meta = {"result_id": "eval:t:r0:a:b", "predator_ckpt": "t:predator:1", "prey_ckpt": "t:prey:1",
-            "seeds": [0, 0, 0, 0], "outcome": "timeout", "episode_steps": length}
+            "seeds": [0, 0, 0, 0], "outcome": "timeout", "episode_steps": length,
+            "terrain_layout": recording.layout_json(layout)}
     path = recording.write_match(tmp / "m.mcap", env.mj_model, res.qpos[:length, 0], res.scalars[:length, 0],
                                  env.ctrl_dt_s, meta)
     return env, res, length, path, meta, tmp
@@ -74,7 +79,8 @@ def test_a_replay_written_headlessly_verifies_and_holds_the_entities(match, tmp_
     assert verify.returncode == 0, verify.stdout + verify.stderr
     printed = subprocess.run([str(RERUN), "rrd", "print", "--verbose", str(out)], capture_output=True, text=True,
                              timeout=120).stdout
-    for entity in ("/world/pred/trunk", "/world/prey/trunk", "/world/trace/pred", "/match/distance_m", "/world/floor"):
+    for entity in ("/world/pred/trunk", "/world/prey/trunk", "/world/trace/pred", "/match/distance_m", "/world/floor",
+                   "/world/terrain", "/world/safe_zone"):
         assert entity in printed, entity
 
 

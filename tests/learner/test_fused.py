@@ -63,3 +63,29 @@ def test_cli_rejects_a_missing_config_without_a_traceback(tmp_path):
     )
     assert proc.returncode == 2
     assert "does not exist" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_constrained_terrain_curriculum_promotes_logs_and_survives_resume(tmp_path):
+    """Thresholds every rollout passes: the cap climbs one level per decision, the metrics
+    carry the difficulty distribution, and a resumed run starts at the saved cap."""
+    run_dir = tmp_path / "run"
+    overrides = {
+        "train.num_envs": 4, "train.horizon": 8, "train.iterations": 2, "train.checkpoint_every": 1,
+        "train.run_dir": str(run_dir), "env.terrain": "constrained",
+        "env.constrained.levels": 3, "env.constrained.layouts_per_level": 2, "env.constrained.spawn_pairs": 4,
+        "curriculum.min_episodes": 1, "curriculum.min_locomotion_success": 0.0,
+        "curriculum.min_prey_win_rate": 0.0, "curriculum.max_prey_win_rate": 1.0,
+        "curriculum.min_speed_reward": -1e9,
+        # Episodes must end inside 16 steps for the curriculum to see any: 5-step episodes.
+        "env.episode_steps": 5,
+    }
+    cfg = load_toml(fused.FusedConfig, None, overrides)
+    trainer = fused.FusedTrainer(cfg)
+    trainer.train(progress=False)
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["curriculum/level"] for r in rows] == [1, 2]
+    assert rows[0]["terrain/level_share/0"] == 1.0  # the first rollout ran at the start level
+    assert abs(sum(rows[1][f"terrain/level_share/{i}"] for i in range(3)) - 1.0) < 1e-6
+    resumed = fused.FusedTrainer(load_toml(fused.FusedConfig, None, {**overrides, "train.iterations": 3}))
+    resumed.train(resume=True, progress=False)
+    assert resumed.curriculum.level == 2

@@ -32,3 +32,15 @@ def with_qvel(env, state, role, lin_vel_world):
     r = env.ids.robot(role)
     qvel = state.data.qvel.at[:, r.root_qvel : r.root_qvel + 3].set(jnp.asarray(lin_vel_world))
     return state.replace(data=state.data.replace(qvel=qvel))
+
+
+SMALL_BANK = dict(levels=3, layouts_per_level=6, spawn_pairs=8)
+
+
+@pytest.fixture(scope="session")
+def cenv2():
+    """A two-env constrained env on a small layout bank (3 levels x 6 layouts)."""
+    from sim.terrain import ConstrainedConfig
+
+    return make_env("constrained", obs="privileged", num_envs=2, difficulty=1.0,
+                    constrained=ConstrainedConfig(**SMALL_BANK))

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Issue 9 on the GPU machine, one device call each (after benchmarks/gpu_session.sh):
+#   bash benchmarks/constrained_gpu.sh bench OUT            # flat vs constrained throughput
+#   bash benchmarks/constrained_gpu.sh train OUT SECONDS [RUN_DIR]   # fused chunk, resumes RUN_DIR
+# A training chunk stops itself with SIGINT after SECONDS (the trainer then checkpoints), and
+# copies the metrics and only the latest checkpoint pair to OUT/run (what $OUT can bring back).
+set -uo pipefail
+phase=$1 out=$2
+case $phase in
+  bench)
+    python3 benchmarks/sim_throughput.py --batch-sizes 4096 16384 --terrains flat constrained \
+      --repeats 2 --json "$out/sim_constrained.json" ;;
+  train)
+    seconds=$3 run=${4:-$out/run}
+    resume=()
+    if [[ -f $run/metrics.jsonl ]]; then resume=(--resume); fi
+    timeout -s INT "$seconds" python3 -m services.cli train-fused \
+      --config deploy/profiles/fused_gpu_constrained.toml --run-dir "$run" --no-progress "${resume[@]}"
+    echo "trainer exit $?"
+    if [[ $run != "$out/run" ]]; then
+      mkdir -p "$out/run/checkpoints"
+      cp "$run/metrics.jsonl" "$out/run/"
+      last=$(ls "$run"/checkpoints/iter-*.prey.ckpt | sort | tail -1)
+      cp "${last/.prey./.predator.}" "${last/.prey./.predator.}.sha256" "$last" "$last.sha256" "$out/run/checkpoints/"
+    else
+      last=$(ls "$run"/checkpoints/iter-*.prey.ckpt | sort | tail -1)
+      for f in "$run"/checkpoints/*; do
+        case $f in "${last/.prey./.predator.}"*|"$last"*) ;; *) rm -f "$f" ;; esac
+      done
+    fi
+    tail -1 "$out/run/metrics.jsonl" ;;
+esac

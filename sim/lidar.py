@@ -1,0 +1,215 @@
+"""The body-mounted 360-degree LiDAR (paper §3.3, eq. 9), computed analytically.
+
+Every geom a ray can meet is a primitive: the arena's floor and wall planes (finite rectangles,
+as rendered), the terrain's boxes (per env) and the opponent's trunk box, leg capsules and foot
+spheres. So each ray is intersected in closed form with each of them (vectorised over rays,
+geoms, agents and envs) instead of a general ray cast; `mjx.ray` is the reference the tests
+compare against (tests/sim/test_lidar.py). The agent's own body is never hit (the paper's
+`bodyexclude`), and whether any ray's first hit is the opponent is the ground-truth visibility.
+
+Rays: `beams` elevations x `azimuths` bearings, fixed in the agent's egocentric yaw-aligned frame
+(the paper's u_k), from a sensor at `sensor_offset_m` (yaw frame) above and ahead of the base.
+Defaults: 10 beams from -15 to +3 deg (the ground from 1.3 m out, the opponent's body up to
+the range), 360 azimuths 1 deg apart starting straight ahead, 10 m range.
+
+Encoding per ray (eq. 9, 7 values): the hit point rho * u_k / rho_max in the yaw frame (3),
+rho / rho_max (1), sin and cos of the azimuth (2), the elevation in rad (1). A ray that hits
+nothing reads rho = rho_max.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from sim import geometry
+from sim.terrain import boxes
+
+_EPS = 1e-9
+POINT_WIDTH = 7
+
+
+@dataclasses.dataclass(frozen=True)
+class LidarConfig:
+    beams: int = 10
+    azimuths: int = 360
+    min_elevation_rad: float = -0.2618  # -15 deg
+    max_elevation_rad: float = 0.0524  # +3 deg
+    range_m: float = 10.0
+    sensor_offset_m: tuple[float, float, float] = (0.28, 0.0, 0.08)
+    """Sensor position from the base in the yaw frame (the Go2's head LiDAR)."""
+
+    @property
+    def rays(self) -> int:
+        return self.beams * self.azimuths
+
+
+def ray_angles(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(azimuth, elevation) of every ray [K], beam-major (ray k = beam * azimuths + bearing)."""
+    elevation = np.linspace(cfg.min_elevation_rad, cfg.max_elevation_rad, cfg.beams)
+    azimuth = np.arange(cfg.azimuths) * 2 * np.pi / cfg.azimuths
+    el, az = np.meshgrid(elevation, azimuth, indexing="ij")
+    return az.ravel().astype(np.float32), el.ravel().astype(np.float32)
+
+
+def ray_directions(cfg: LidarConfig) -> np.ndarray:
+    """Unit directions [K, 3] in the yaw frame (x ahead, y left, z up)."""
+    az, el = ray_angles(cfg)
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).astype(np.float32)
+
+
+# --- closed-form ray casts: origin [3], unit directions [K, 3] -> distance [K] (inf: no hit) ---
+
+
+def ray_planes(origin, directions, pos, rot, half_xy):
+    """Front faces of finite planes (local +z normal, |x|, |y| <= half_xy) [P]."""
+    o = jnp.einsum("pji,pj->pi", rot, origin[None] - pos)  # [P, 3]
+    d = jnp.einsum("pji,kj->kpi", rot, directions)  # [K, P, 3]
+    t = -o[None, :, 2] / jnp.where(jnp.abs(d[..., 2]) < _EPS, -_EPS, d[..., 2])
+    hit = o[None, :, 0] + t * d[..., 0], o[None, :, 1] + t * d[..., 1]
+    valid = (d[..., 2] < -_EPS) & (t >= 0)
+    valid &= (jnp.abs(hit[0]) <= half_xy[None, :, 0]) & (jnp.abs(hit[1]) <= half_xy[None, :, 1])
+    return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
+
+
+def ray_boxes(origin, directions, centre, rot, half):
+    """Oriented boxes [N] (slab test); an origin inside a box reads 0."""
+    return boxes.ray_distance(origin, directions, centre, rot, half, jnp.inf)
+
+
+def _quadratic_first(a, half_b, c):
+    """Smallest t >= 0 of a t^2 + 2 half_b t + c = 0, inf if none."""
+    disc = half_b * half_b - a * c
+    root = jnp.sqrt(jnp.maximum(disc, 0.0))
+    safe_a = jnp.where(jnp.abs(a) < _EPS, 1.0, a)
+    t0, t1 = (-half_b - root) / safe_a, (-half_b + root) / safe_a
+    t = jnp.where(t0 >= 0, t0, jnp.where(t1 >= 0, t1, jnp.inf))
+    return jnp.where((disc < 0) | (jnp.abs(a) < _EPS), jnp.inf, t)
+
+
+def ray_spheres(origin, directions, centre, radius):
+    """Spheres [N]."""
+    m = origin[None] - centre  # [N, 3]
+    b = directions @ m.T  # [K, N]
+    c = jnp.sum(m * m, -1)[None] - radius[None] ** 2
+    return jnp.min(_quadratic_first(jnp.ones_like(b), b, c), axis=-1)
+
+
+def ray_capsules(origin, directions, centre, axis, half_length, radius):
+    """Capsules [N]: segment centre +- half_length * axis (unit), grown by radius."""
+    m = origin[None] - centre  # [N, 3]
+    da = directions @ axis.T  # [K, N]
+    ma = jnp.sum(m * axis, -1)[None]  # [1, N]
+    # The side: |m_perp + t d_perp|^2 = r^2, with the hit's axial coordinate inside the segment.
+    a = 1.0 - da * da
+    half_b = directions @ m.T - da * ma
+    c = jnp.sum(m * m, -1)[None] - ma * ma - radius[None] ** 2
+    t_side = _quadratic_first(a, half_b, c)
+    along = ma + t_side * da
+    t_side = jnp.where(jnp.abs(along) <= half_length[None], t_side, jnp.inf)
+    t_caps = []
+    for sign in (-1.0, 1.0):
+        cap = centre + sign * half_length[:, None] * axis
+        mc = origin[None] - cap
+        t_caps.append(_quadratic_first(jnp.ones_like(da), directions @ mc.T,
+                                       jnp.sum(mc * mc, -1)[None] - radius[None] ** 2))
+    return jnp.min(jnp.minimum(t_side, jnp.minimum(*t_caps)), axis=-1)
+
+
+# --- the sensor -----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class BodyGeoms:
+    """The visible primitive geoms of one robot, by type (geom ids into the model)."""
+
+    boxes: np.ndarray
+    capsules: np.ndarray
+    spheres: np.ndarray
+
+
+def visible_geoms(model: mujoco.MjModel, body_ids) -> BodyGeoms:
+    """A robot's geoms a ray can hit: boxes, capsules and spheres that are not transparent
+    (what `mjx.ray` sees too; it has no cylinder support, so the hip cylinders are skipped)."""
+    kinds = [int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_SPHERE)]
+    out = {k: [] for k in kinds}
+    bodies = set(int(b) for b in body_ids)
+    for g in range(model.ngeom):
+        kind = int(model.geom_type[g])
+        if int(model.geom_bodyid[g]) not in bodies or kind not in out:
+            continue
+        mat = model.geom_matid[g]
+        alpha = model.mat_rgba[mat, 3] if mat >= 0 else model.geom_rgba[g, 3]
+        if alpha > 0:
+            out[kind].append(g)
+    return BodyGeoms(*(np.array(out[k], dtype=np.int32) for k in kinds))
+
+
+def arena_planes(model: mujoco.MjModel, geom_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pos [P, 3], rot [P, 3, 3], half sizes [P, 2]) of the floor and wall planes."""
+    ids = np.asarray(geom_ids)
+    rot = np.stack([np.asarray(model.geom(int(g)).quat) for g in ids])
+    mats = np.zeros((len(ids), 9))
+    for i, q in enumerate(rot):
+        mujoco.mju_quat2Mat(mats[i], q)
+    return (np.asarray(model.geom_pos[ids], np.float32), mats.reshape(-1, 3, 3).astype(np.float32),
+            np.asarray(model.geom_size[ids, :2], np.float32))
+
+
+class Lidar:
+    """Scans for one agent in one env (vmap over agents and envs)."""
+
+    def __init__(self, cfg: LidarConfig, model: mujoco.MjModel, static_planes, opponent: dict[str, BodyGeoms]):
+        self.cfg = cfg
+        self.directions = jnp.asarray(ray_directions(cfg))
+        az, el = ray_angles(cfg)
+        self._angles = jnp.asarray(np.stack([np.sin(az), np.cos(az), el], -1))  # [K, 3]
+        self.planes = tuple(jnp.asarray(x) for x in arena_planes(model, static_planes))
+        self.opponent = opponent  # role -> the geoms of that role's opponent
+        self.geom_size = jnp.asarray(model.geom_size, jnp.float32)
+
+    def scan(self, role: str, base_pos, yaw, geom_xpos, geom_xmat, terrain_boxes=None):
+        """-> (range [K] in m, clipped to range_m; hit_opponent [K] bool).
+
+        terrain_boxes: (centre [N, 3], rot [N, 3, 3], half [N, 3]) of this env's layout, or None.
+        """
+        cfg = self.cfg
+        origin = base_pos + jnp.concatenate(
+            [geometry.yaw_frame_to_world(jnp.asarray(cfg.sensor_offset_m[:2]), yaw), jnp.asarray(cfg.sensor_offset_m[2:])]
+        )
+        planar = geometry.yaw_frame_to_world(self.directions[:, :2], yaw)
+        directions = jnp.concatenate([planar, self.directions[:, 2:]], -1)
+        static = ray_planes(origin, directions, *self.planes)
+        if terrain_boxes is not None:
+            static = jnp.minimum(static, ray_boxes(origin, directions, *terrain_boxes))
+        g = self.opponent[role]
+        size = self.geom_size
+        opp = jnp.full(static.shape, jnp.inf)
+        if g.boxes.size:
+            opp = jnp.minimum(opp, ray_boxes(origin, directions, geom_xpos[g.boxes], geom_xmat[g.boxes], size[g.boxes]))
+        if g.capsules.size:
+            opp = jnp.minimum(opp, ray_capsules(origin, directions, geom_xpos[g.capsules],
+                                                geom_xmat[g.capsules][:, :, 2], size[g.capsules, 1], size[g.capsules, 0]))
+        if g.spheres.size:
+            opp = jnp.minimum(opp, ray_spheres(origin, directions, geom_xpos[g.spheres], size[g.spheres, 0]))
+        first = jnp.minimum(static, opp)
+        hit_opponent = (opp <= static) & (opp <= cfg.range_m)
+        return jnp.minimum(first, cfg.range_m), hit_opponent
+
+    def encode(self, distance):
+        """eq. 9: [K] ranges -> [K, 7] points (hit point / rho_max, rho / rho_max, sin, cos, elev)."""
+        rho = distance / self.cfg.range_m
+        return jnp.concatenate([rho[:, None] * self.directions, rho[:, None], self._angles], -1)
+
+
+def scan_world_directions(cfg: LidarConfig, yaw):
+    """World directions [K, 3] of one agent's rays (for references and renderers)."""
+    d = jnp.asarray(ray_directions(cfg))
+    return jnp.concatenate([geometry.yaw_frame_to_world(d[:, :2], yaw), d[:, 2:]], -1)
+
+
+__all__ = ["POINT_WIDTH", "BodyGeoms", "Lidar", "LidarConfig", "ray_directions", "visible_geoms"]

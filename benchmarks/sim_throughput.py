@@ -8,6 +8,12 @@ after a warm-up call that compiles.
     python benchmarks/sim_throughput.py                      # CPU sizes (16, 128)
     python benchmarks/sim_throughput.py --batch-sizes 1024 4096 8192 16384 --json out.json
     python benchmarks/sim_throughput.py --terrains flat constrained    # + ratio to flat per B
+    python benchmarks/sim_throughput.py --obs privileged partial_vision full_vision
+
+A vision row steps the env with its LiDAR (10 x 360 rays per agent) and runs the estimator
+forward for both roles every step (what acting costs beyond the policy MLP); its `vs base`
+column is the ratio to the privileged row at the same B and terrain, and a `lidar` row times
+the LiDAR alone (both agents of every env on a fixed state), in rays/s.
 
 The constrained family runs at difficulty 1 (every slot live: the tallest walls, all clutter);
 its raw baseline steps the same per-env models (the layout written into the terrain geoms).
@@ -43,8 +49,39 @@ def _time(fn, *args, repeats):
     return (time.perf_counter() - start) / repeats
 
 
+def measure_lidar(batch_size: int, repeats: int, terrain: str = "flat"):
+    """Rays/s of the analytic LiDAR alone: both agents of every env, one scan each."""
+    from sim import geometry
+
+    env = make_env(terrain, obs="full_vision", num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0)
+    state = env.reset(jax.random.PRNGKey(0))
+
+    @jax.jit
+    def scan_all(state):
+        def one(data, layout):
+            boxes = None
+            if "centre" in layout:
+                boxes = (layout["centre"], geometry.quat_to_mat(layout["quat"]), layout["half"])
+            out = []
+            for role in ("predator", "prey"):
+                r = env.ids.robot(role)
+                pos = data.qpos[r.root_qpos : r.root_qpos + 3]
+                yaw = geometry.yaw_of_quat(data.qpos[r.root_qpos + 3 : r.root_qpos + 7])
+                out.append(env.lidar.scan(role, pos, yaw, data.geom_xpos, data.geom_xmat, boxes)[0])
+            return jnp.stack(out)
+
+        return jax.vmap(one)(state.data, state.info["layout"])
+
+    seconds = _time(scan_all, state, repeats=repeats)
+    return batch_size * 2 * env.config.lidar.rays / seconds
+
+
 def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", obs: str = "privileged"):
+    from sim.networks import networks_for, policy_params
+
     env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0)
+    networks = networks_for(env)
+    params = policy_params(networks.init(jax.random.PRNGKey(2)))
     state = env.reset(jax.random.PRNGKey(0))
     substeps = env.config.substeps
     model = env.model
@@ -74,6 +111,13 @@ def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", 
         def policy_step(s, t):
             # A cheap, state-independent gait-like action so the robots move and episodes end.
             a = 0.5 * jnp.sin(0.3 * t + phase)
+            if networks.vision is not None:  # the estimator forward of both roles, every step
+                memory = {}
+                for role in ("predator", "prey"):
+                    obs_role = {k: v for k, v in s.obs[role].items() if k != "critic"}
+                    x, memory[role] = networks.actor_input(params, obs_role, s.info["memory"][role])
+                    a = a + 1e-6 * jnp.tanh(x[:, -1:])  # keeps the forward live, moves nothing
+                s = s.replace(info={**s.info, "memory": memory})
             s = env.step(s, {"predator": a, "prey": a[::-1]})
             return s, s.done.sum()
 
@@ -99,6 +143,7 @@ def main(argv=None):
     parser.add_argument("--horizon", type=int, default=32, help="policy steps per timed rollout")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--terrains", nargs="+", default=["flat"], help="terrain families, e.g. flat constrained")
+    parser.add_argument("--obs", nargs="+", default=["privileged"], help="observation variants")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
 
@@ -116,22 +161,32 @@ def main(argv=None):
         "horizon": args.horizon,
     }
     print(json.dumps(header), flush=True)
-    print(f"{'terrain':>12} {'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} {'overhead':>9} {'vs flat':>8}", flush=True)
+    print(f"{'terrain':>12} {'obs':>15} {'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} {'overhead':>9} "
+          f"{'vs flat':>8} {'vs base':>8}", flush=True)
     rows = []
     for b in args.batch_sizes:
         flat_rate = None
         for terrain in args.terrains:
-            row = measure(b, args.horizon, args.repeats, terrain=terrain)
-            if terrain == "flat":
-                flat_rate = row["env_steps_per_s"]
-            row["vs_flat"] = row["env_steps_per_s"] / flat_rate if flat_rate else None
-            rows.append(row)
-            ratio = f"{row['vs_flat']:8.2f}" if row["vs_flat"] else f"{'-':>8}"
-            print(
-                f"{terrain:>12} {b:6d} {row['raw_steps_per_s']:15.0f} {row['env_steps_per_s']:12.0f} "
-                f"{row['overhead']:9.1%} {ratio}",
-                flush=True,
-            )
+            base_rate = None
+            for obs in args.obs:
+                row = measure(b, args.horizon, args.repeats, terrain=terrain, obs=obs)
+                if obs == args.obs[0]:
+                    base_rate = row["env_steps_per_s"]
+                    if terrain == "flat":
+                        flat_rate = row["env_steps_per_s"]
+                row["vs_flat"] = row["env_steps_per_s"] / flat_rate if flat_rate and obs == args.obs[0] else None
+                row["vs_base"] = row["env_steps_per_s"] / base_rate
+                rows.append(row)
+                ratio = f"{row['vs_flat']:8.2f}" if row["vs_flat"] else f"{'-':>8}"
+                print(
+                    f"{terrain:>12} {obs:>15} {b:6d} {row['raw_steps_per_s']:15.0f} {row['env_steps_per_s']:12.0f} "
+                    f"{row['overhead']:9.1%} {ratio} {row['vs_base']:8.2f}",
+                    flush=True,
+                )
+            if any(o != "privileged" for o in args.obs):
+                rays = measure_lidar(b, args.repeats, terrain)
+                rows.append({"batch_size": b, "terrain": terrain, "lidar_rays_per_s": rays})
+                print(f"{terrain:>12} {'lidar':>15} {b:6d} {rays:15.3g} rays/s", flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump({"header": header, "rows": rows}, f, indent=1)

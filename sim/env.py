@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sim import geometry, observations, rewards
+from sim import estimator, geometry, lidar, observations, rewards
 from sim.mjx_import import mjx
 from sim.mjx_import import support as mjx_support
 from sim.outcome import PRIORITY, TERMINATED, TRUNCATED, Outcome
@@ -69,6 +69,11 @@ class EnvConfig:
     """A trunk this low above the ground has collapsed: FELL too (the trunk box is 0.057 m
     half-height, the standing trunk is at 0.26 m)."""
     observation: observations.ObservationConfig = observations.ObservationConfig()
+    lidar: lidar.LidarConfig = lidar.LidarConfig()
+    """The vision variants' LiDAR (sim/lidar.py)."""
+    estimator: estimator.EstimatorConfig = estimator.EstimatorConfig()
+    """The vision variants' opponent-state estimator (sim/estimator.py): its GRU memory rides
+    in the env state (info["memory"]) and is zeroed at every auto-reset."""
     reward: rewards.RewardConfig = rewards.RewardConfig()
 
 
@@ -164,6 +169,15 @@ class PredatorPreyEnv:
             config.observation.height_scan_x_m, config.observation.height_scan_y_m, indexing="ij"
         )
         self._scan_points = jnp.asarray(np.stack([gx.ravel(), gy.ravel()], -1), jnp.float32)
+        self.lidar = None
+        self.memory_size = config.estimator.gru if config.obs in observations.VISION_VARIANTS else 0
+        if config.obs in observations.VISION_VARIANTS:
+            opponent = {
+                "predator": lidar.visible_geoms(self.mj_model, self.ids.prey.body_ids),
+                "prey": lidar.visible_geoms(self.mj_model, self.ids.predator.body_ids),
+            }
+            planes = [self.ids.floor_geom, *self.ids.wall_geoms]
+            self.lidar = lidar.Lidar(config.lidar, self.mj_model, planes, opponent)
         self.reset = jax.jit(self._reset)
         self.step = jax.jit(self._step)
 
@@ -220,6 +234,28 @@ class PredatorPreyEnv:
             }
         return obs
 
+    def _with_vision(self, obs, data, layout):
+        """Adds each role's LiDAR ranges [K], ground-truth visibility () and the estimator's
+        targets [6] (opponent position and velocity in the egocentric yaw frame) to obs.
+        `data` must have its kinematics (geom poses) up to date."""
+        if self.lidar is None:
+            return obs
+        robots = {role: _robot_state(data.qpos, data.qvel, self.ids.robot(role)) for role in ROLES}
+        terrain_boxes = None
+        if "centre" in layout:
+            terrain_boxes = (layout["centre"], geometry.quat_to_mat(layout["quat"]), layout["half"])
+        out = {}
+        for role in ROLES:
+            me, opp = robots[role], robots[OPPONENT[role]]
+            distance, hit = self.lidar.scan(role, me.pos, me.yaw, data.geom_xpos, data.geom_xmat, terrain_boxes)
+            target = jnp.concatenate([
+                geometry.world_to_yaw_frame(opp.pos - me.pos, me.yaw),
+                geometry.world_to_yaw_frame(opp.lin_vel_world - me.lin_vel_world, me.yaw),
+            ])
+            out[role] = {**obs[role], "lidar": distance.astype(jnp.bfloat16),
+                         "visible": jnp.any(hit).astype(jnp.float32), "estimator_target": target}
+        return out
+
     # --- contacts -------------------------------------------------------------------------
 
     def _geom_contact_forces(self, model, data):
@@ -264,6 +300,7 @@ class PredatorPreyEnv:
         step = jnp.zeros((), jnp.int32)
         no_contact = {role: jnp.zeros(4) for role in ROLES}
         obs = self._observe(robots, histories, step, no_contact, layout)
+        obs = self._with_vision(obs, data, layout)
         zeros12 = jnp.zeros(NUM_JOINTS)
         info = {
             "rng": key,
@@ -279,6 +316,7 @@ class PredatorPreyEnv:
             "episode_length": jnp.zeros((), jnp.int32),
             "layout": layout,
             "level_cap": jnp.asarray(level_cap, jnp.int32),
+            "memory": {role: jnp.zeros(self.memory_size) for role in ROLES},
         }
         reward = {role: {g: jnp.zeros(()) for g in ("shaping", "sparse", "regularization")} for role in ROLES}
         metrics = self._zero_metrics()
@@ -474,14 +512,23 @@ class PredatorPreyEnv:
             "episode_length": step,
             "layout": pick(layout0, layout),
             "level_cap": info["level_cap"],
+            # The policy's recurrent memory (written by the rollout before this step): a new
+            # episode starts from zeros.
+            "memory": {role: pick(jnp.zeros(self.memory_size), info["memory"][role]) for role in ROLES},
         }
+        obs_next = pick(obs0, obs)
+        if self.lidar is not None:
+            # One LiDAR pass on the state the policy sees next (fresh or continuing episode):
+            # the kinematics of the picked qpos under the picked layout give the geom poses.
+            seen = mjx.kinematics(self.terrain.apply(self.model, new_info["layout"]), data)
+            obs_next = self._with_vision(obs_next, seen, new_info["layout"])
         metrics["distance_m"] = distance
         metrics["terrain_level"] = layout["level"]
         metrics["at_level_cap"] = (layout["level"] == info["level_cap"]).astype(jnp.float32)
         metrics["episode_length"] = step
         return State(
             data=data,
-            obs=pick(obs0, obs),
+            obs=obs_next,
             reward=reward,
             done=done.astype(jnp.float32),
             outcome=outcome,

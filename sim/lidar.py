@@ -28,24 +28,10 @@ import numpy as np
 
 from sim import geometry
 from sim.terrain import boxes
+from sim.vision_config import LidarConfig
 
 _EPS = 1e-9
 POINT_WIDTH = 7
-
-
-@dataclasses.dataclass(frozen=True)
-class LidarConfig:
-    beams: int = 10
-    azimuths: int = 360
-    min_elevation_rad: float = -0.2618  # -15 deg
-    max_elevation_rad: float = 0.0524  # +3 deg
-    range_m: float = 10.0
-    sensor_offset_m: tuple[float, float, float] = (0.28, 0.0, 0.08)
-    """Sensor position from the base in the yaw frame (the Go2's head LiDAR)."""
-
-    @property
-    def rays(self) -> int:
-        return self.beams * self.azimuths
 
 
 def ray_angles(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -81,9 +81,19 @@ def gaussian_entropy(log_std):
 
 
 class PolicyNetworks:
-    """The apply functions of one role's actor and critic, plus parameter initialisation."""
+    """The apply functions of one role's actor and critic, plus parameter initialisation.
 
-    def __init__(self, actor_obs_size: int, critic_obs_size: int, action_size: int):
+    With `vision` (a VisionSpec), the actor's input is the env's actor observation followed by
+    the estimator's [sg(latent), visibility] (sim/estimator.py), and the role's params carry
+    the estimator's weights under "estimator" (trained by its own optimiser, not by PPO) and
+    "estimator_truth" (1.0: the actor gets the ground-truth visibility instead of the estimate).
+    """
+
+    def __init__(self, actor_obs_size: int, critic_obs_size: int, action_size: int, vision: "VisionSpec | None" = None):
+        self.vision = vision
+        self.env_actor_obs_size = actor_obs_size
+        if vision is not None:
+            actor_obs_size += vision.config.actor_extra
         self.actor = Actor(action_size)
         self.critic = Critic()
         self.actor_obs_size = actor_obs_size
@@ -91,13 +101,40 @@ class PolicyNetworks:
         self.action_size = action_size
 
     def init(self, key) -> dict[str, Any]:
-        k_actor, k_critic = jax.random.split(key)
-        return {
+        k_actor, k_critic, k_estimator = jax.random.split(key, 3)
+        params = {
             "actor": self.actor.init(k_actor, jnp.zeros((1, self.actor_obs_size))),
             "critic": self.critic.init(k_critic, jnp.zeros((1, self.critic_obs_size))),
             "actor_normalizer": init_normalizer(self.actor_obs_size),
             "critic_normalizer": init_normalizer(self.critic_obs_size),
         }
+        if self.vision is not None:
+            from sim import estimator
+
+            params["estimator"] = estimator.init(self.vision.config, k_estimator, self.vision.rays, self.vision.history_len)
+            params["estimator_truth"] = jnp.ones(())
+        return params
+
+    def estimator_history(self, actor_obs):
+        """The proprio history [B, H, 33] inside the env's actor observation."""
+        v = self.vision
+        h = actor_obs[..., v.history_slice]
+        return h.reshape(h.shape[:-1] + (v.history_len, h.shape[-1] // v.history_len))
+
+    def actor_input(self, params, obs: dict[str, jax.Array], memory):
+        """(the actor's input [B, actor_obs_size], the new estimator memory) for one role."""
+        if self.vision is None:
+            return obs["actor"], memory
+        from sim import estimator
+
+        out = estimator.Estimator(self.vision.config).apply(
+            params["estimator"], self.vision.encode(obs["lidar"].astype(jnp.float32)),
+            self.estimator_history(obs["actor"]), memory,
+        )
+        truth = params["estimator_truth"]
+        visibility = truth * obs["visible"] + (1.0 - truth) * jax.nn.sigmoid(out.visibility_logit)
+        extra = jax.lax.stop_gradient(jnp.concatenate([out.latent, visibility[..., None]], -1))
+        return jnp.concatenate([obs["actor"], extra], -1), out.memory
 
     def distribution(self, params, actor_obs):
         """-> (mean, log_std) of the action distribution."""
@@ -118,4 +155,27 @@ class PolicyNetworks:
 
 def policy_params(params):
     """The part of a role's params that acting needs (what actors and the evaluator receive)."""
-    return {"actor": params["actor"], "actor_normalizer": params["actor_normalizer"]}
+    out = {"actor": params["actor"], "actor_normalizer": params["actor_normalizer"]}
+    for key in ("estimator", "estimator_truth"):
+        if key in params:
+            out[key] = params[key]
+    return out
+
+
+class VisionSpec:
+    """What the policy side needs to run the estimator for an env's vision variant."""
+
+    def __init__(self, env):
+        from sim.observations import slot_offsets
+
+        self.config = env.config.estimator
+        self.rays = env.config.lidar.rays
+        self.history_len = env.config.observation.history_len
+        self.history_slice = slot_offsets(env.actor_slots)["proprio_history"]
+        self.encode = jax.vmap(env.lidar.encode)
+
+
+def networks_for(env) -> PolicyNetworks:
+    """The policy networks of an env's observation variant (the estimator for vision)."""
+    vision = VisionSpec(env) if env.lidar is not None else None
+    return PolicyNetworks(env.obs_size["actor"], env.obs_size["critic"], env.action_size, vision)

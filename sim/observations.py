@@ -4,11 +4,14 @@ One table builds both the actor and the critic inputs; the variants pick rows fr
 
 - `deployable`: onboard on the real robot (proprioception, role, time-to-go, history): every
   actor variant gets these.
-- `privileged`: simulator-only opponent and terrain information (eq. 5). The privileged actor
-  gets it; the vision actors get the estimator latent instead (LiDAR issue).
+- `opponent`: the opponent's true relative state (eq. 5), simulator-only.
+- `terrain`: simulator-only terrain information: heading, wall rays, height scan (eq. 5).
 - `critic`: extra simulator state only the critic sees.
 
-The critic always gets every slot (asymmetric actor-critic, eq. 6).
+Variants: `privileged` gets deployable + opponent + terrain; `partial_vision` gets deployable +
+terrain and, instead of the opponent's state, the estimator latent (sim/estimator.py);
+`full_vision` gets deployable and the latent only (eq. 8). The latent is appended by the
+policy side, not by the env. The critic always gets every slot (asymmetric actor-critic, eq. 6).
 """
 
 from __future__ import annotations
@@ -18,16 +21,19 @@ import dataclasses
 PROPRIO_WIDTH = 33  # eq. 2: v (3) + omega (3) + gravity (3) + q (12) + qdot (12)
 
 VARIANT_KINDS = {
-    "privileged": ("deployable", "privileged"),
+    "privileged": ("deployable", "opponent", "terrain"),
+    "partial_vision": ("deployable", "terrain"),
+    "full_vision": ("deployable",),
 }
-CRITIC_KINDS = ("deployable", "privileged", "critic")
+VISION_VARIANTS = ("partial_vision", "full_vision")
+CRITIC_KINDS = ("deployable", "opponent", "terrain", "critic")
 
 
 @dataclasses.dataclass(frozen=True)
 class Slot:
     name: str
     width: int
-    kind: str  # deployable | privileged | critic
+    kind: str  # deployable | opponent | terrain | critic
     doc: str
 
 
@@ -60,15 +66,15 @@ def observation_slots(cfg: ObservationConfig) -> tuple[Slot, ...]:
             "proprio_history", cfg.history_len * PROPRIO_WIDTH, "deployable",
             "the last H proprio frames (the 5 slots above), oldest first, current frame last",
         ),
-        Slot("opponent_rel_pos", 3, "privileged", "opponent base minus own base, egocentric yaw frame [m]"),
-        Slot("opponent_rel_vel", 3, "privileged", "opponent minus own base velocity, egocentric yaw frame [m/s]"),
-        Slot("heading", 2, "privileged", "absolute heading (cos yaw, sin yaw)"),
+        Slot("opponent_rel_pos", 3, "opponent", "opponent base minus own base, egocentric yaw frame [m]"),
+        Slot("opponent_rel_vel", 3, "opponent", "opponent minus own base velocity, egocentric yaw frame [m/s]"),
+        Slot("heading", 2, "terrain", "absolute heading (cos yaw, sin yaw)"),
         Slot(
-            "wall_distance", cfg.wall_rays, "privileged",
+            "wall_distance", cfg.wall_rays, "terrain",
             "distance to the nearest wall along planar yaw-frame rays / wall_ray_range_m, in [0, 1]",
         ),
         Slot(
-            "height_scan", scan, "privileged",
+            "height_scan", scan, "terrain",
             "ground height at a yaw-frame grid around the base minus the ground height under the "
             "base [m] (0 on flat ground), x-major",
         ),
@@ -79,10 +85,7 @@ def observation_slots(cfg: ObservationConfig) -> tuple[Slot, ...]:
 
 def variant_slots(cfg: ObservationConfig, variant: str) -> tuple[Slot, ...]:
     if variant not in VARIANT_KINDS:
-        raise ValueError(
-            f"unknown observation variant {variant!r}; this build has {sorted(VARIANT_KINDS)} "
-            "(partial_vision and full_vision need the LiDAR and estimator)"
-        )
+        raise ValueError(f"unknown observation variant {variant!r}; known: {sorted(VARIANT_KINDS)}")
     kinds = VARIANT_KINDS[variant]
     return tuple(s for s in observation_slots(cfg) if s.kind in kinds)
 

@@ -45,36 +45,49 @@ class Trajectory:
     truncated: jax.Array  # [T, B] float
     outcome: jax.Array  # [T, B] int32 (Outcome code where an episode ended)
     metrics: dict[str, jax.Array]  # [T, B] each: planar speeds, distance
+    # Vision variants: per role lidar [T, B, K], visible [T, B], target [T, B, 6] and the
+    # estimator memory at the window's start, memory0 [B, G]; None for privileged.
+    vision: dict[str, dict[str, jax.Array]] | None = None
 
 
 def act(networks: PolicyNetworks, params_by_role: dict[str, Any], state: State, key, deterministic: bool,
         groups: int | None = None):
-    """Both roles' (actions, log_probs) for one policy step. With `groups`, params leaves carry a
-    leading [groups] axis and lane block g (of B / groups contiguous lanes) acts with params g."""
+    """Both roles' (actions, log_probs, actor inputs, state) for one policy step; the returned
+    state carries the estimator's new memory (the env zeroes it where an episode ends). With
+    `groups`, params leaves carry a leading [groups] axis and lane block g (of B / groups
+    contiguous lanes) acts with params g."""
     keys = dict(zip(ROLES, jax.random.split(key, len(ROLES))))
-    actions, log_probs = {}, {}
+    actions, log_probs, inputs, memory = {}, {}, {}, {}
+
+    def one(params, obs, mem, k):
+        x, new_mem = networks.actor_input(params, obs, mem)
+        a, lp = networks.act(params, x, k, deterministic)
+        return a, lp, x, new_mem
+
     for role in ROLES:
-        obs = state.obs[role]["actor"]
+        obs = {k: v for k, v in state.obs[role].items() if k != "critic"}
+        mem = state.info["memory"][role]
         if groups is None:
-            actions[role], log_probs[role] = networks.act(params_by_role[role], obs, keys[role], deterministic)
+            actions[role], log_probs[role], inputs[role], memory[role] = one(params_by_role[role], obs, mem, keys[role])
             continue
-        batch = obs.shape[0]
-        grouped = obs.reshape(groups, batch // groups, obs.shape[-1])
-        a, lp = jax.vmap(lambda p, o, k: networks.act(p, o, k, deterministic))(
-            params_by_role[role], grouped, jax.random.split(keys[role], groups)
-        )
-        actions[role], log_probs[role] = a.reshape(batch, -1), lp.reshape(batch)
-    return actions, log_probs
+        batch = mem.shape[0]
+        split = lambda x: x.reshape(groups, batch // groups, *x.shape[1:])  # noqa: E731
+        a, lp, x, m = jax.vmap(one)(params_by_role[role], jax.tree_util.tree_map(split, obs), split(mem),
+                                    jax.random.split(keys[role], groups))
+        merge = lambda y: y.reshape(batch, *y.shape[2:])  # noqa: E731
+        actions[role], log_probs[role], inputs[role], memory[role] = merge(a), merge(lp), merge(x), merge(m)
+    state = state.replace(info={**state.info, "memory": memory})
+    return actions, log_probs, inputs, state
 
 
 def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, deterministic: bool = False):
     def rollout(params_by_role: dict[str, Any], env_state: State, key):
         def policy_step(state: State, step_key):
-            actions, log_probs = act(networks, params_by_role, state, step_key, deterministic)
+            actions, log_probs, inputs, state = act(networks, params_by_role, state, step_key, deterministic)
             next_state = env.step(state, actions)
             per_role = {
                 role: dict(
-                    actor_obs=state.obs[role]["actor"],
+                    actor_obs=inputs[role],
                     critic_obs=state.obs[role]["critic"],
                     action=actions[role],
                     log_prob=log_probs[role],
@@ -93,8 +106,15 @@ def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, d
                     for k in ("planar_speed/predator", "planar_speed/prey", "distance_m", "terrain_level", "at_level_cap")
                 },
             )
+            if networks.vision is not None:  # what the estimator learns from (sim/estimator.py)
+                step_out["vision"] = {
+                    role: dict(lidar=state.obs[role]["lidar"], visible=state.obs[role]["visible"],
+                               target=state.obs[role]["estimator_target"])
+                    for role in ROLES
+                }
             return next_state, step_out
 
+        memory0 = env_state.info["memory"]
         env_state, out = jax.lax.scan(policy_step, env_state, jax.random.split(key, horizon))
         roles = {
             role: RoleTrajectory(**out["roles"][role], bootstrap_critic_obs=env_state.obs[role]["critic"])
@@ -106,6 +126,9 @@ def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, d
             truncated=out["truncated"],
             outcome=out["outcome"],
             metrics=out["metrics"],
+            vision=None if networks.vision is None else {
+                role: {**out["vision"][role], "memory0": memory0[role]} for role in ROLES
+            },
         )
         return env_state, trajectory
 
@@ -175,7 +198,7 @@ def make_match_runner(env: PredatorPreyEnv, networks: PolicyNetworks, groups: in
 
         def one_step(carry, step_key):
             state, res, t = carry
-            actions, _ = act(networks, params_by_role, state, step_key, deterministic, groups)
+            actions, _, _, state = act(networks, params_by_role, state, step_key, deterministic, groups)
             before = state.data.qpos[:record_lanes]  # the pose this step's action was taken from
             state = env.step(state, actions)
             newly = (state.done > 0) & ~res.finished

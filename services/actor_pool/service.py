@@ -89,7 +89,9 @@ class ActorPoolFile:
 
 
 def load_actor_pool_file(path, overrides=None) -> ActorPoolFile:
-    return load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool", "curriculum"))
+    file = load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool", "curriculum"))
+    file.env.require_privileged("actor_pool")
+    return file
 
 
 class Worker:

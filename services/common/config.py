@@ -15,6 +15,7 @@ import typing
 from typing import Any, TypeVar
 
 from sim.terrain.config import ConstrainedConfig
+from sim.vision_config import EstimatorConfig, LidarConfig
 
 T = TypeVar("T")
 
@@ -142,10 +143,23 @@ class EnvSection:
     """[env.constrained]: the constrained family's layout bank and generator settings."""
     episode_steps: int = 1000
     """T_max in policy steps (the paper's 1000 = 20 s)."""
+    lidar: LidarConfig = LidarConfig()
+    """[env.lidar]: the vision variants' LiDAR."""
+    estimator: EstimatorConfig = EstimatorConfig()
+    """[env.estimator]: the vision variants' estimator architecture."""
 
     def make(self, num_envs: int):
         """The env this section describes (every service builds its env through here)."""
         from sim import make_env
 
         return make_env(self.terrain, obs=self.obs, num_envs=num_envs, difficulty=self.difficulty,
-                        constrained=self.constrained, episode_steps=self.episode_steps)
+                        constrained=self.constrained, episode_steps=self.episode_steps, lidar=self.lidar,
+                        estimator=self.estimator)
+
+    def require_privileged(self, service: str):
+        """The service pipeline's wire format carries privileged observations only."""
+        if self.obs != "privileged":
+            raise ConfigError(
+                f"{service}: env.obs = {self.obs!r} is not supported by the service pipeline yet (its "
+                "compact trajectories carry no LiDAR); train vision variants with `pounce train-fused`"
+            )

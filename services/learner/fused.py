@@ -27,10 +27,10 @@ import numpy as np
 from services.common import checkpoint
 from services.common import config as config_lib
 from services.common.config import EnvSection
-from services.learner import ppo
+from services.learner import estimator_training, ppo
 from sim.curriculum import Curriculum
 from sim.terrain.config import CurriculumConfig
-from sim.networks import PolicyNetworks, policy_params
+from sim.networks import networks_for, policy_params
 from sim.outcome import Outcome
 from sim.rollout import make_rollout, terrain_stats
 from sim.scene import ROLES
@@ -57,6 +57,8 @@ class FusedConfig:
     env: EnvSection = EnvSection()
     ppo: ppo.PPOConfig = ppo.PPOConfig()
     curriculum: CurriculumConfig = CurriculumConfig()
+    estimator: estimator_training.EstimatorTrainConfig = estimator_training.EstimatorTrainConfig()
+    """[estimator]: the vision variants' estimator training (ignored for privileged)."""
 
     def __post_init__(self):
         if self.train.num_envs < 1 or self.train.horizon < 1 or self.train.iterations < 0:
@@ -107,7 +109,8 @@ class FusedTrainer:
         self.cfg = cfg
         t = cfg.train
         self.env = cfg.env.make(t.num_envs)
-        self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
+        self.networks = networks_for(self.env)
+        self.vision = self.networks.vision is not None
         self.rollout = make_rollout(self.env, self.networks, t.horizon)
         self.run_dir = pathlib.Path(t.run_dir)
         self.checkpoint_dir = self.run_dir / "checkpoints"
@@ -119,18 +122,37 @@ class FusedTrainer:
         k = dict(zip(ROLES, jax.random.split(key, len(ROLES))))
         return {role: ppo.init_learner(self.networks, self.cfg.ppo, k[role]) for role in ROLES}
 
-    def _iteration(self, learners, env_state, key):
-        k_rollout, *k_update = jax.random.split(key, 1 + len(ROLES))
+    def init_estimator_optimizers(self, learners):
+        """The estimator's own optimiser state per role ({} without vision)."""
+        if not self.vision:
+            return {}
+        opt = estimator_training.optimizer(self.cfg.estimator)
+        return {role: opt.init(learners[role].params["estimator"]) for role in ROLES}
+
+    def _iteration(self, learners, estimator_opt, env_state, key):
+        k_rollout, *k_update = jax.random.split(key, 1 + 2 * len(ROLES))
         params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
         env_state, traj = self.rollout(params_by_role, env_state, k_rollout)
         metrics = episode_stats(traj, self.env.terrain.num_levels)
-        new_learners = {}
-        for role, k in zip(ROLES, k_update):
-            new_learners[role], m = ppo.update(
-                learners[role], self.networks, traj.roles[role], traj.terminated, traj.truncated, k, self.cfg.ppo
+        new_learners, new_estimator_opt = {}, {}
+        for i, role in enumerate(ROLES):
+            learner, m = ppo.update(
+                learners[role], self.networks, traj.roles[role], traj.terminated, traj.truncated, k_update[i],
+                self.cfg.ppo,
             )
+            if self.vision:
+                batch = estimator_training.batch_of(self.networks, traj.roles[role], traj.vision[role],
+                                                    traj.terminated, traj.truncated)
+                est, new_estimator_opt[role], em = estimator_training.update(
+                    learner.params["estimator"], estimator_opt[role], batch, self.networks, self.cfg.estimator,
+                    k_update[len(ROLES) + i],
+                )
+                truth = (learner.update_step < self.cfg.estimator.ground_truth_visibility_updates).astype(jnp.float32)
+                learner = learner.replace(params={**learner.params, "estimator": est, "estimator_truth": truth})
+                m.update(em)
+            new_learners[role] = learner
             metrics.update({f"{role}/{name}": value for name, value in m.items()})
-        return new_learners, env_state, metrics
+        return new_learners, new_estimator_opt, env_state, metrics
 
     # --- checkpoints ---
 
@@ -183,6 +205,8 @@ class FusedTrainer:
         # same random stream it would have had.
         env_state = self.env.reset(jax.random.fold_in(key, 10_000_000 + start_iteration),
                                    level_cap=self.curriculum.level)
+        # (A resumed run restarts the estimator's Adam moments; its weights are in the checkpoint.)
+        estimator_opt = self.init_estimator_optimizers(learners)
 
         stop = {"signal": None}
         previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -198,7 +222,8 @@ class FusedTrainer:
             iteration = start_iteration
             window_start, window_steps = time.perf_counter(), 0
             while iteration < t.iterations and stop["signal"] is None:
-                learners, env_state, metrics = self.iteration_fn(learners, env_state, jax.random.fold_in(key, iteration))
+                learners, estimator_opt, env_state, metrics = self.iteration_fn(
+                    learners, estimator_opt, env_state, jax.random.fold_in(key, iteration))
                 iteration += 1
                 env_steps += self.env_steps_per_iteration
                 window_steps += self.env_steps_per_iteration

@@ -72,7 +72,9 @@ class LearnerFile:
 
 
 def load_learner_file(path, overrides=None) -> LearnerFile:
-    return load_toml(LearnerFile, path, overrides, only=("run", "zenoh", "env", "learner", "ppo"))
+    file = load_toml(LearnerFile, path, overrides, only=("run", "zenoh", "env", "learner", "ppo"))
+    file.env.require_privileged("learner")
+    return file
 
 
 def params_message(role: str, state: ppo.LearnerState, version: int, checkpoint_id: str) -> bytes:

@@ -89,3 +89,35 @@ def test_constrained_terrain_curriculum_promotes_logs_and_survives_resume(tmp_pa
     resumed = fused.FusedTrainer(load_toml(fused.FusedConfig, None, {**overrides, "train.iterations": 3}))
     resumed.train(resume=True, progress=False)
     assert resumed.curriculum.level == 2
+
+
+def test_a_full_vision_iteration_trains_the_estimator_beside_ppo(tmp_path):
+    """One fused iteration of full vision (a small LiDAR): the estimator's losses are logged,
+    its weights move, the actor took the ground-truth visibility (first updates)."""
+    import jax
+    import numpy as np
+
+    cfg = load_toml(fused.FusedConfig, None, {
+        "train.num_envs": 4, "train.horizon": 8, "train.iterations": 1, "train.run_dir": str(tmp_path / "run"),
+        "env.obs": "full_vision", "env.lidar.beams": 4, "env.lidar.azimuths": 24, "estimator.minibatches": 2,
+    })
+    trainer = fused.FusedTrainer(cfg)
+    before = trainer.init_learners(jax.random.split(jax.random.PRNGKey(cfg.train.seed))[1])
+    trainer.train(progress=False)
+    row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
+    for key in ("estimator/loss", "estimator/visibility_accuracy", "estimator/position_mse"):
+        assert np.isfinite(row[f"prey/{key}"]), key
+    after, _ = trainer.restore(jax.random.PRNGKey(0))
+    moved = jax.tree_util.tree_map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
+                                   before["prey"].params["estimator"], after["prey"].params["estimator"])
+    assert max(jax.tree_util.tree_leaves(moved)) > 0
+    assert float(after["prey"].params["estimator_truth"]) == 1.0
+
+
+def test_the_service_pipeline_rejects_vision_variants_clearly(tmp_path):
+    from services.actor_pool.service import load_actor_pool_file
+
+    profile = tmp_path / "p.toml"
+    profile.write_text('[env]\nobs = "full_vision"\n')
+    with pytest.raises(ConfigError, match="train-fused"):
+        load_actor_pool_file(profile)

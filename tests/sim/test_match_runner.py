@@ -29,7 +29,7 @@ def setup():
 def test_each_lane_block_acts_with_its_own_params(setup):
     env, networks, per_group, stacked, _ = setup
     state = env.reset(jax.random.PRNGKey(0))
-    actions, _ = act(networks, stacked, state, jax.random.PRNGKey(1), True, groups=GROUPS)
+    actions, _, _, _ = act(networks, stacked, state, jax.random.PRNGKey(1), True, groups=GROUPS)
     block = env.num_envs // GROUPS
     for g in range(GROUPS):
         for role in ROLES:

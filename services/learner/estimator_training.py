@@ -1,0 +1,68 @@
+"""Training the vision policies' opponent-state estimator beside PPO (paper §3.6, eq. 23).
+
+Its own optimiser (Adam), its own minibatches: the rollout window is split over envs, never
+over time, so each minibatch replays whole 32-step windows with truncated BPTT from the stored
+memory (`sim/estimator.loss`). PPO never updates the estimator (the actor reads its latent
+through stop-gradient), and the estimator's loss never reaches the actor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from sim import estimator
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorTrainConfig:
+    learning_rate: float = 3e-4
+    max_grad_norm: float = 1.0
+    minibatches: int = 4
+    """Splits of the envs axis per update (the whole window each)."""
+    ground_truth_visibility_updates: int = 100
+    """For this many first updates the actor gets the true visibility, not the estimate."""
+    position_weight: float = 1.0
+    velocity_weight: float = 1.0
+
+
+def optimizer(cfg: EstimatorTrainConfig):
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+
+
+def batch_of(networks, traj_role, vision, terminated, truncated) -> estimator.EstimatorBatch:
+    """One role's estimator batch from a rollout (sim/rollout.Trajectory)."""
+    done = (terminated + truncated) > 0
+    starts = jnp.concatenate([jnp.zeros_like(done[:1]), done[:-1]], 0).astype(jnp.float32)
+    return estimator.EstimatorBatch(
+        lidar=vision["lidar"], history=networks.estimator_history(traj_role.actor_obs[..., : networks.env_actor_obs_size]),
+        visible=vision["visible"], target=vision["target"], starts=starts, memory0=vision["memory0"],
+    )
+
+
+def update(params, opt_state, batch: estimator.EstimatorBatch, networks, cfg: EstimatorTrainConfig, key):
+    """One pass over the window in `minibatches` env splits -> (params, opt_state, metrics)."""
+    opt = optimizer(cfg)
+    num_envs = batch.memory0.shape[0]
+    if num_envs % cfg.minibatches:
+        raise ValueError(f"num_envs {num_envs} does not split into estimator.minibatches {cfg.minibatches}")
+    order = jax.random.permutation(key, num_envs).reshape(cfg.minibatches, -1)
+    grad_fn = jax.value_and_grad(estimator.loss, has_aux=True)
+
+    def minibatch(carry, idx):
+        params, opt_state = carry
+        part = estimator.EstimatorBatch(
+            lidar=batch.lidar[:, idx], history=batch.history[:, idx], visible=batch.visible[:, idx],
+            target=batch.target[:, idx], starts=batch.starts[:, idx], memory0=batch.memory0[idx],
+        )
+        (_, metrics), grads = grad_fn(params, networks.vision.config, networks.vision.encode, part,
+                                      cfg.position_weight, cfg.velocity_weight)
+        updates, opt_state = opt.update(grads, opt_state, params)
+        metrics["estimator/grad_norm"] = optax.tree_utils.tree_norm(grads)
+        return (optax.apply_updates(params, updates), opt_state), metrics
+
+    (params, opt_state), metrics = jax.lax.scan(minibatch, (params, opt_state), order)
+    return params, opt_state, jax.tree_util.tree_map(jnp.mean, metrics)

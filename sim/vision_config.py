@@ -1,0 +1,36 @@
+"""The vision variants' settings as plain dataclasses (no JAX, no MuJoCo: profiles read them).
+The code is in sim/lidar.py and sim/estimator.py."""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class LidarConfig:
+    beams: int = 10
+    azimuths: int = 360
+    min_elevation_rad: float = -0.2618  # -15 deg
+    max_elevation_rad: float = 0.0524  # +3 deg
+    range_m: float = 10.0
+    sensor_offset_m: tuple[float, float, float] = (0.28, 0.0, 0.08)
+    """Sensor position from the base in the yaw frame (the Go2's head LiDAR)."""
+
+    @property
+    def rays(self) -> int:
+        return self.beams * self.azimuths
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    point_hidden: tuple[int, ...] = (32, 64)
+    token: int = 64
+    tcn_channels: int = 64
+    attention_heads: int = 4
+    gru: int = 128
+    latent: int = 32
+
+    @property
+    def actor_extra(self) -> int:
+        """What the estimator adds to the actor's input: the latent and the visibility."""
+        return self.latent + 1

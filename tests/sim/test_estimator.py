@@ -1,0 +1,98 @@
+"""The vision variants: observation split, the estimator's masked loss, its memory across
+auto-resets, and finite truncated-BPTT gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sim import estimator, make_env
+from sim.lidar import LidarConfig
+from sim.networks import networks_for, policy_params
+from sim.observations import slot_offsets
+from sim.rollout import make_rollout
+
+SMALL_LIDAR = LidarConfig(beams=4, azimuths=24, min_elevation_rad=-0.1047, max_elevation_rad=0.0524)  # -6 .. +3 deg
+
+
+@pytest.fixture(scope="module")
+def vision_env():
+    return make_env("flat", obs="full_vision", num_envs=2, episode_steps=4, lidar=SMALL_LIDAR)
+
+
+def test_vision_variants_drop_the_privileged_slots():
+    widths = {}
+    for obs in ("privileged", "partial_vision", "full_vision"):
+        env = make_env("flat", obs=obs, num_envs=1, lidar=SMALL_LIDAR)
+        names = set(slot_offsets(env.actor_slots))
+        widths[obs] = env.obs_size["actor"]
+        assert ("opponent_rel_pos" in names) == (obs == "privileged")
+        assert ("height_scan" in names) == (obs != "full_vision")
+        assert env.obs_size["critic"] == make_env("flat", num_envs=1).obs_size["critic"]  # critic stays privileged
+    assert widths["privileged"] - widths["partial_vision"] == 6
+    assert widths["partial_vision"] - widths["full_vision"] == 2 + 8 + 35
+
+
+def test_the_env_carries_lidar_visibility_and_targets(vision_env):
+    state = vision_env.reset(jax.random.PRNGKey(0), spawn={"predator": (0.0, 0.0, 0.0), "prey": (2.0, 0.0, 0.0)})
+    obs = state.obs["predator"]
+    assert obs["lidar"].shape == (2, SMALL_LIDAR.rays) and obs["lidar"].dtype == jnp.bfloat16
+    assert np.all(np.asarray(obs["visible"]) == 1.0)  # the prey stands 2 m straight ahead
+    np.testing.assert_allclose(np.asarray(obs["estimator_target"])[:, :3], [[2.0, 0.0, 0.0]] * 2, atol=1e-4)
+
+
+def _batch(key, t=4, b=3, k=SMALL_LIDAR.rays, h=10, g=estimator.EstimatorConfig().gru):
+    ks = jax.random.split(key, 4)
+    return estimator.EstimatorBatch(
+        lidar=jax.random.uniform(ks[0], (t, b, k), maxval=10.0).astype(jnp.bfloat16),
+        history=jax.random.normal(ks[1], (t, b, h, 33)),
+        visible=(jax.random.uniform(ks[2], (t, b)) > 0.5).astype(jnp.float32),
+        target=jax.random.normal(ks[3], (t, b, 6)),
+        starts=jnp.zeros((t, b)).at[2, 0].set(1.0),
+        memory0=jnp.zeros((b, g)),
+    )
+
+
+def test_the_masked_loss_ignores_invisible_steps_and_bptt_gradients_are_finite(vision_env):
+    networks = networks_for(vision_env)
+    params = networks.init(jax.random.PRNGKey(0))["estimator"]
+    cfg, encode = networks.vision.config, networks.vision.encode
+    batch = _batch(jax.random.PRNGKey(1))
+    loss = lambda p, b: estimator.loss(p, cfg, encode, b)[0]  # noqa: E731
+    base = loss(params, batch)
+    invisible = batch.visible[..., None] == 0
+    moved_hidden = batch._replace(target=jnp.where(invisible, batch.target + 100.0, batch.target))
+    moved_seen = batch._replace(target=jnp.where(invisible, batch.target, batch.target + 1.0))
+    np.testing.assert_allclose(loss(params, moved_hidden), base, rtol=1e-6)  # invisible targets: no effect
+    assert abs(float(loss(params, moved_seen)) - float(base)) > 1e-3
+    grads = jax.grad(loss)(params, batch)
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
+    assert sum(float(jnp.sum(jnp.abs(x))) for x in leaves) > 0
+    # Truncated BPTT reaches back through the GRU: the first step's inputs move the last loss.
+    last = lambda lidar: estimator.loss(params, cfg, encode, batch._replace(  # noqa: E731
+        lidar=lidar, visible=batch.visible.at[:-1].set(0.0)))[0]
+    g_lidar = jax.grad(lambda x: last(x.astype(jnp.bfloat16)))(batch.lidar.astype(jnp.float32))
+    assert float(jnp.abs(g_lidar[0, 1]).sum()) > 0  # env 1 has no episode start in the window
+
+
+def test_the_memory_is_written_by_the_policy_and_zeroed_at_an_auto_reset(vision_env):
+    env = vision_env
+    networks = networks_for(env)
+    params = {r: policy_params(networks.init(jax.random.PRNGKey(i))) for i, r in enumerate(("predator", "prey"))}
+    rollout = jax.jit(make_rollout(env, networks, horizon=3))
+    state = env.reset(jax.random.PRNGKey(0))
+    state, traj = rollout(params, state, jax.random.PRNGKey(1))  # 3 of the 4 episode steps
+    memory = np.asarray(state.info["memory"]["prey"])
+    assert np.all(np.abs(memory).sum(-1) > 0)  # the estimator wrote its GRU state
+    assert traj.roles["prey"].actor_obs.shape[-1] == networks.actor_obs_size  # obs + latent + visibility
+    np.testing.assert_array_equal(np.asarray(traj.vision["prey"]["memory0"]), 0.0)  # stored window start
+    # The env keeps the memory while an episode runs and zeroes it when one ends (step 4 of 4).
+    carried = state.replace(info={**state.info, "memory": {r: jnp.ones_like(m) for r, m in state.info["memory"].items()}})
+    zero = {r: jnp.zeros((2, 12)) for r in ("predator", "prey")}
+    ended = env.step(carried, zero)
+    assert float(ended.done.min()) == 1.0
+    np.testing.assert_array_equal(np.asarray(ended.info["memory"]["prey"]), 0.0)
+    running = env.step(env.reset(jax.random.PRNGKey(5)).replace(info={**carried.info, "step": jnp.zeros(2, jnp.int32)}), zero)
+    assert float(running.done.max()) == 0.0
+    np.testing.assert_array_equal(np.asarray(running.info["memory"]["prey"]), 1.0)

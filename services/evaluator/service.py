@@ -123,14 +123,14 @@ class Evaluator:
     def __init__(self, file: EvaluatorFile):
         import jax
 
-        from sim.networks import PolicyNetworks, policy_params
+        from sim.networks import networks_for, policy_params
         from sim.rollout import make_match_runner
 
         self.jax, self.file, self.cfg = jax, file, file.evaluator
         self.run = file.run.name
         self.groups = self.cfg.cells_per_round
         self.env = file.env.make(self.groups * self.cfg.episodes_per_cell)
-        self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
+        self.networks = networks_for(self.env)  # the estimator too, for vision checkpoints
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
         self.reset = jax.jit(self.env.reset)
         self._make_runner = lambda: jax.jit(make_match_runner(

@@ -204,16 +204,17 @@ def check(path: pathlib.Path) -> None:
     from services.league_db.service import LeagueDbConfig
     from services.learner.ppo import PPOConfig
     from services.learner.service import LearnerServiceConfig
+    from sim.terrain.config import CurriculumConfig
 
     sections = {"run": RunSection, "zenoh": ZenohConfig, "env": EnvSection, "league_db": LeagueDbConfig,
                 "learner": LearnerServiceConfig, "ppo": PPOConfig, "actor_pool": ActorPoolConfig,
                 "evaluator": EvaluatorConfig, "matchmaking": MatchmakingConfig, "deploy": DeployConfig,
-                "router": RouterSection, "dashboard": DashboardConfig}
+                "router": RouterSection, "dashboard": DashboardConfig, "curriculum": CurriculumConfig}
     # made with real (not string) annotations, so the loader's type hints resolve
     Profile = dataclasses.make_dataclass(
         "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
         frozen=True)
-    load_toml(Profile, path)
+    load_toml(Profile, path).env.require_privileged("deploy")
 
 
 def main(argv=None) -> int:

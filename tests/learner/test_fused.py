@@ -121,3 +121,11 @@ def test_the_service_pipeline_rejects_vision_variants_clearly(tmp_path):
     profile.write_text('[env]\nobs = "full_vision"\n')
     with pytest.raises(ConfigError, match="train-fused"):
         load_actor_pool_file(profile)
+
+
+@pytest.mark.parametrize("name", ["fused_cpu", "fused_gpu", "fused_gpu_constrained"])
+def test_every_shipped_fused_profile_loads(name):
+    from tests.league_db.conftest import ROOT
+
+    cfg = load_toml(fused.FusedConfig, ROOT / "deploy" / "profiles" / f"{name}.toml")
+    assert cfg.train.num_envs >= 1

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Issue 9 on the GPU machine, one device call each (after benchmarks/gpu_session.sh):
-#   bash benchmarks/constrained_gpu.sh bench OUT            # flat vs constrained, vision vs privileged
+#   [BENCH_SIZES="4096"] bash benchmarks/constrained_gpu.sh bench OUT   # flat vs constrained, vision vs privileged
 #   bash benchmarks/constrained_gpu.sh train OUT SECONDS [RUN_DIR]   # fused chunk, resumes RUN_DIR
 # A training chunk stops itself with SIGINT after SECONDS (the trainer then checkpoints), and
 # copies the metrics and only the latest checkpoint pair to OUT/run (what $OUT can bring back).
@@ -8,7 +8,7 @@ set -uo pipefail
 phase=$1 out=$2
 case $phase in
   bench)
-    python3 benchmarks/sim_throughput.py --batch-sizes 4096 16384 --terrains flat constrained \
+    python3 benchmarks/sim_throughput.py --batch-sizes ${BENCH_SIZES:-4096 16384} --terrains flat constrained \
       --repeats 2 --json "$out/sim_constrained.json"
     python3 benchmarks/sim_throughput.py --batch-sizes 4096 --obs privileged partial_vision full_vision \
       --repeats 2 --json "$out/sim_vision.json" ;;

@@ -9,6 +9,11 @@ ranges.
 Finished envs are reset inside `step`: the returned state already holds the new episode's
 physics and observations, while `done`, `outcome`, `reward` and `info["final_critic_obs"]`
 describe the step that ended the old one (what GAE needs to bootstrap a timeout).
+
+Each env carries its terrain layout in `info["layout"]` (sim/terrain/; a reset draws one under
+the env's `info["level_cap"]`) and the policy's recurrent memory in `info["memory"]` (zeroed
+when an episode ends). Vision variants add per-role `lidar`, `visible` and `estimator_target`
+to the observations (sim/lidar.py).
 """
 
 from __future__ import annotations

@@ -204,17 +204,19 @@ def check(path: pathlib.Path) -> None:
     from services.league_db.service import LeagueDbConfig
     from services.learner.ppo import PPOConfig
     from services.learner.service import LearnerServiceConfig
+    from services.learner.estimator_training import EstimatorTrainConfig
     from sim.terrain.config import CurriculumConfig
 
     sections = {"run": RunSection, "zenoh": ZenohConfig, "env": EnvSection, "league_db": LeagueDbConfig,
                 "learner": LearnerServiceConfig, "ppo": PPOConfig, "actor_pool": ActorPoolConfig,
                 "evaluator": EvaluatorConfig, "matchmaking": MatchmakingConfig, "deploy": DeployConfig,
-                "router": RouterSection, "dashboard": DashboardConfig, "curriculum": CurriculumConfig}
+                "router": RouterSection, "dashboard": DashboardConfig, "curriculum": CurriculumConfig,
+                "estimator": EstimatorTrainConfig}
     # made with real (not string) annotations, so the loader's type hints resolve
     Profile = dataclasses.make_dataclass(
         "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
         frozen=True)
-    load_toml(Profile, path).env.require_privileged("deploy")
+    load_toml(Profile, path)
 
 
 def main(argv=None) -> int:

@@ -12,6 +12,13 @@ last step travels once per env.
 Because the learner sees float16-rounded observations and actions, the actor recomputes the
 behaviour log-probability on exactly what the learner will rebuild (`CompactTrajectory.
 with_behaviour_log_prob`), so on fresh data PPO's ratio is 1 on the learner too.
+
+Vision variants add a `VisionCompact` (arrays named `vision/...` on the wire): the estimator
+output the actor acted on (its latent and visibility, float16: the learner cannot recompute it
+without the behaviour estimator), the LiDAR range codes (one byte per ray, as the env keeps
+them), visibility, the estimator targets and the memory at the window's start. That is ~3.7 kB
+per agent-step with the default 3600 rays, so vision trajectories are ~15x larger than
+privileged ones.
 """
 
 from __future__ import annotations
@@ -87,6 +94,48 @@ class Layout:
         return actor, critic
 
 
+class VisionCompact(NamedTuple):
+    """One role's vision data as it travels; T steps, B envs."""
+
+    actor_extra: jax.Array  # [T, B, E] float16: sg(latent) and visibility the actor acted on
+    lidar: jax.Array  # [T, B, K] uint8 range codes
+    visible: jax.Array  # [T, B] uint8
+    target: jax.Array  # [T, B, 6] float16
+    memory0: jax.Array  # [B, G] float16
+
+
+VISION_PREFIX = "vision/"
+
+
+def compact_vision(env_actor_width: int, traj: RoleTrajectory, vision: dict) -> VisionCompact:
+    return VisionCompact(
+        actor_extra=traj.actor_obs[..., env_actor_width:].astype(jnp.float16),
+        lidar=vision["lidar"].astype(jnp.uint8),
+        visible=(vision["visible"] > 0.5).astype(jnp.uint8),
+        target=vision["target"].astype(jnp.float16),
+        memory0=vision["memory0"].astype(jnp.float16),
+    )
+
+
+def vision_to_arrays(v: VisionCompact) -> dict[str, np.ndarray]:
+    return {VISION_PREFIX + name: np.asarray(value) for name, value in v._asdict().items()}
+
+
+def vision_from_arrays(arrays: dict[str, np.ndarray], T: int, B: int, extra: int, rays: int, memory: int) -> VisionCompact:
+    """Wire arrays -> VisionCompact; raises ValueError on a missing array or a wrong shape or dtype."""
+    expected = {"actor_extra": ((T, B, extra), np.float16), "lidar": ((T, B, rays), np.uint8),
+                "visible": ((T, B), np.uint8), "target": ((T, B, 6), np.float16), "memory0": ((B, memory), np.float16)}
+    out = {}
+    for name, (shape, dtype) in expected.items():
+        a = arrays.get(VISION_PREFIX + name)
+        if a is None:
+            raise ValueError(f"vision trajectory lacks {VISION_PREFIX + name}")
+        if tuple(a.shape) != shape or a.dtype != dtype:
+            raise ValueError(f"{VISION_PREFIX + name} is {a.dtype}{tuple(a.shape)}, expected {np.dtype(dtype)}{shape}")
+        out[name] = a
+    return VisionCompact(**out)
+
+
 def compact(layout: Layout, traj: RoleTrajectory, terminated, truncated, max_truncated: int) -> CompactTrajectory:
     """RoleTrajectory (full obs, float32) -> CompactTrajectory. Jit-able: the truncated list is
     padded to max_truncated entries with index -1 (receivers drop those)."""
@@ -109,8 +158,9 @@ def compact(layout: Layout, traj: RoleTrajectory, terminated, truncated, max_tru
     )
 
 
-def rebuild(layout: Layout, c: CompactTrajectory):
-    """CompactTrajectory -> (RoleTrajectory in float32, terminated [T, B], truncated [T, B])."""
+def rebuild(layout: Layout, c: CompactTrajectory, vision: VisionCompact | None = None):
+    """CompactTrajectory (+ its VisionCompact) -> (RoleTrajectory in float32, terminated [T, B],
+    truncated [T, B]); with vision the actor obs ends with the estimator output it acted on."""
     features = c.features.astype(jnp.float32)
     T, B, _ = features.shape
     H = layout.history_len
@@ -128,6 +178,8 @@ def rebuild(layout: Layout, c: CompactTrajectory):
     idx = jnp.maximum(jnp.arange(T)[:, None, None] + k[None, None, :], start[..., None])  # [T, B, H]
     history = frames[idx, jnp.arange(B)[None, :, None]]  # [T, B, H, 33]
     actor_obs, critic_obs = layout.assemble(features, history)
+    if vision is not None:
+        actor_obs = jnp.concatenate([actor_obs, vision.actor_extra.astype(jnp.float32)], -1)
 
     # The observation after the last step: a reset obs if the last step ended an episode.
     boot_features = c.bootstrap_features.astype(jnp.float32)
@@ -161,12 +213,13 @@ def rebuild(layout: Layout, c: CompactTrajectory):
     return traj, terminated.astype(jnp.float32), truncated.astype(jnp.float32)
 
 
-def with_behaviour_log_prob(layout: Layout, c: CompactTrajectory, networks, params) -> CompactTrajectory:
+def with_behaviour_log_prob(layout: Layout, c: CompactTrajectory, networks, params,
+                            vision: VisionCompact | None = None) -> CompactTrajectory:
     """Recomputes the behaviour log-prob on the float16 action and the rebuilt observation, i.e.
     exactly what the learner will evaluate."""
     from sim.networks import gaussian_log_prob
 
-    traj, _, _ = rebuild(layout, c)
+    traj, _, _ = rebuild(layout, c, vision)
     mean, log_std = networks.distribution(params, traj.actor_obs)
     return c._replace(log_prob=gaussian_log_prob(c.action.astype(jnp.float32), mean, log_std))
 

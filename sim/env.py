@@ -240,7 +240,7 @@ class PredatorPreyEnv:
         return obs
 
     def _with_vision(self, obs, data, layout):
-        """Adds each role's LiDAR ranges [K], ground-truth visibility () and the estimator's
+        """Adds each role's LiDAR ranges [K] (uint8 codes), ground-truth visibility () and the estimator's
         targets [6] (opponent position and velocity in the egocentric yaw frame) to obs.
         `data` must have its kinematics (geom poses) up to date."""
         if self.lidar is None:
@@ -257,7 +257,7 @@ class PredatorPreyEnv:
                 geometry.world_to_yaw_frame(opp.pos - me.pos, me.yaw),
                 geometry.world_to_yaw_frame(opp.lin_vel_world - me.lin_vel_world, me.yaw),
             ])
-            out[role] = {**obs[role], "lidar": distance.astype(jnp.bfloat16),
+            out[role] = {**obs[role], "lidar": self.lidar.quantize(distance),
                          "visible": jnp.any(hit).astype(jnp.float32), "estimator_target": target}
         return out
 

@@ -100,7 +100,7 @@ def actor_extra(out: EstimatorOutput, visible_truth=None):
 class EstimatorBatch(NamedTuple):
     """One role's rollout window for the estimator: T steps, B envs."""
 
-    lidar: jax.Array  # [T, B, K] ranges (bfloat16)
+    lidar: jax.Array  # [T, B, K] range codes (uint8, sim.lidar.Lidar.quantize)
     history: jax.Array  # [T, B, H, 33]
     visible: jax.Array  # [T, B] ground-truth visibility
     target: jax.Array  # [T, B, 6] opponent position and velocity, yaw frame
@@ -108,19 +108,26 @@ class EstimatorBatch(NamedTuple):
     memory0: jax.Array  # [B, gru] the memory at the window's start
 
 
-def loss(params, cfg: EstimatorConfig, encode, batch: EstimatorBatch, position_weight=1.0, velocity_weight=1.0):
-    """eq. 23 over the window with truncated BPTT from the stored memory -> (loss, metrics).
-    `encode` maps ranges [B, K] to points [B, K, 7] (sim.lidar.Lidar.encode, vmapped)."""
+def unroll(params, cfg: EstimatorConfig, encode, batch: EstimatorBatch) -> EstimatorOutput:
+    """The estimator over the window from the stored memory, zeroing it where an episode
+    starts -> outputs [T, B, ...]. `encode` maps range codes [B, K] to points [B, K, 7]
+    (sim.lidar.Lidar.encode_codes, vmapped)."""
     model = Estimator(cfg)
 
     @jax.checkpoint  # keep one step's activations (3600 points each), not the window's
     def step(memory, x):
         lidar, history, start = x
         memory = jnp.where(start[:, None] > 0, 0.0, memory)
-        out = model.apply(params, encode(lidar.astype(jnp.float32)), history, memory)
+        out = model.apply(params, encode(lidar), history, memory)
         return out.memory, out
 
     _, out = jax.lax.scan(step, batch.memory0, (batch.lidar, batch.history, batch.starts))
+    return out
+
+
+def loss(params, cfg: EstimatorConfig, encode, batch: EstimatorBatch, position_weight=1.0, velocity_weight=1.0):
+    """eq. 23 over the window with truncated BPTT from the stored memory -> (loss, metrics)."""
+    out = unroll(params, cfg, encode, batch)
     visible = batch.visible
     bce = optax.sigmoid_binary_cross_entropy(out.visibility_logit, visible)
     pos_err = jnp.sum(jnp.square(out.position - batch.target[..., :3]), -1)
@@ -140,4 +147,4 @@ def loss(params, cfg: EstimatorConfig, encode, batch: EstimatorBatch, position_w
     return total, metrics
 
 
-__all__ = ["Estimator", "EstimatorBatch", "EstimatorConfig", "EstimatorOutput", "actor_extra", "init", "loss"]
+__all__ = ["Estimator", "EstimatorBatch", "EstimatorConfig", "EstimatorOutput", "actor_extra", "init", "loss", "unroll"]

@@ -14,7 +14,8 @@ the range), 360 azimuths 1 deg apart starting straight ahead, 10 m range.
 
 Encoding per ray (eq. 9, 7 values): the hit point rho * u_k / rho_max in the yaw frame (3),
 rho / rho_max (1), sin and cos of the azimuth (2), the elevation in rad (1). A ray that hits
-nothing reads rho = rho_max.
+nothing reads rho = rho_max. The env keeps each range as one byte (`quantize`: rho_max / 255,
+3.9 cm at 10 m), so acting, the wire and the learner all see the same scan.
 """
 
 from __future__ import annotations
@@ -185,6 +186,17 @@ class Lidar:
         first = jnp.minimum(static, opp)
         hit_opponent = (opp <= static) & (opp <= cfg.range_m)
         return jnp.minimum(first, cfg.range_m), hit_opponent
+
+    def quantize(self, distance):
+        """Ranges [K] in m -> uint8 codes (0 .. 255 over 0 .. range_m)."""
+        return jnp.round(jnp.clip(distance / self.cfg.range_m, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+
+    def dequantize(self, codes):
+        return codes.astype(jnp.float32) * (self.cfg.range_m / 255.0)
+
+    def encode_codes(self, codes):
+        """uint8 codes [K] -> [K, 7] eq. 9 points."""
+        return self.encode(self.dequantize(codes))
 
     def encode(self, distance):
         """eq. 9: [K] ranges -> [K, 7] points (hit point / rho_max, rho / rho_max, sin, cos, elev)."""

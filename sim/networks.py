@@ -128,7 +128,7 @@ class PolicyNetworks:
         from sim import estimator
 
         out = estimator.Estimator(self.vision.config).apply(
-            params["estimator"], self.vision.encode(obs["lidar"].astype(jnp.float32)),
+            params["estimator"], self.vision.encode(obs["lidar"]),
             self.estimator_history(obs["actor"]), memory,
         )
         truth = params["estimator_truth"]
@@ -172,7 +172,7 @@ class VisionSpec:
         self.rays = env.config.lidar.rays
         self.history_len = env.config.observation.history_len
         self.history_slice = slot_offsets(env.actor_slots)["proprio_history"]
-        self.encode = jax.vmap(env.lidar.encode)
+        self.encode = jax.vmap(env.lidar.encode_codes)  # uint8 range codes [B, K] -> points [B, K, 7]
 
 
 def networks_for(env) -> PolicyNetworks:

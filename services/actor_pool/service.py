@@ -89,9 +89,7 @@ class ActorPoolFile:
 
 
 def load_actor_pool_file(path, overrides=None) -> ActorPoolFile:
-    file = load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool", "curriculum"))
-    file.env.require_privileged("actor_pool")
-    return file
+    return load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool", "curriculum"))
 
 
 class Worker:
@@ -103,7 +101,7 @@ class Worker:
         from services.common.plumbing import Rejections
         from sim import SIM_VERSION, compact
         from sim.env import ROLE_ONE_HOT
-        from sim.networks import PolicyNetworks, policy_params
+        from sim.networks import networks_for, policy_params
         from sim.curriculum import Curriculum
         from sim.rollout import make_rollout, terrain_stats
         from sim.scene import ROLES
@@ -113,7 +111,7 @@ class Worker:
         self.run = file.run.name
         self.actor_id = f"w{index}-{os.getpid()}"
         self.env = file.env.make(self.cfg.num_envs)
-        self.networks = PolicyNetworks(self.env.obs_size["actor"], self.env.obs_size["critic"], self.env.action_size)
+        self.networks = networks_for(self.env)  # with the estimator for vision variants
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
         self.layouts = {r: compact.Layout(self.env.config.observation, file.env.obs, ROLE_ONE_HOT[r]) for r in ROLES}
         rollout = make_rollout(self.env, self.networks, self.cfg.horizon)
@@ -124,7 +122,11 @@ class Worker:
             for role in ROLES:
                 c = compact.compact(self.layouts[role], traj.roles[role], traj.terminated, traj.truncated,
                                     self.cfg.max_truncated)
-                out[role] = compact.with_behaviour_log_prob(self.layouts[role], c, self.networks, params_by_role[role])
+                v = None
+                if traj.vision is not None:
+                    v = compact.compact_vision(self.networks.env_actor_obs_size, traj.roles[role], traj.vision[role])
+                c = compact.with_behaviour_log_prob(self.layouts[role], c, self.networks, params_by_role[role], v)
+                out[role] = (c, v)
             ended = traj.terminated + traj.truncated > 0
             counts = {name: jax.numpy.sum(ended & (traj.outcome == code)) for name, code in _OUTCOME_CODES.items()}
             return env_state, out, counts, terrain_stats(traj, self.env.terrain.num_levels)
@@ -285,7 +287,7 @@ class Worker:
                     for role in assignment.learning:
                         opponent = "prey" if role == "predator" else "predator"
                         msg = wire.Message(
-                            kind="trajectory", role=role, arrays=self.compact.to_arrays(jax.device_get(out[role])),
+                            kind="trajectory", role=role, arrays=self._arrays(jax.device_get(out[role])),
                             param_version=snapshot[role][0], opponent_checkpoint=snapshot[opponent][1],
                             actor_id=self.actor_id, sequence=self.sequence,
                             meta={"opponent_version": snapshot[opponent][0], "assignment": assignment.kind,
@@ -311,6 +313,13 @@ class Worker:
             finally:
                 for entity in (token, status, sub, *publishers.values()):
                     entity.undeclare()
+
+    def _arrays(self, compacted):
+        c, v = compacted
+        arrays = self.compact.to_arrays(c)
+        if v is not None:
+            arrays.update(self.compact.vision_to_arrays(v))
+        return arrays
 
     def _result(self, counts, snapshot):
         """One `training` result per rollout, attributed to both roles' latest registered

@@ -156,10 +156,3 @@ class EnvSection:
                         constrained=self.constrained, episode_steps=self.episode_steps, lidar=self.lidar,
                         estimator=self.estimator)
 
-    def require_privileged(self, service: str):
-        """The service pipeline's wire format carries privileged observations only."""
-        if self.obs != "privileged":
-            raise ConfigError(
-                f"{service}: env.obs = {self.obs!r} is not supported by the service pipeline yet (its "
-                "compact trajectories carry no LiDAR); train vision variants with `pounce train-fused`"
-            )

@@ -30,10 +30,10 @@ from services.common.config import EnvSection, RunSection, load_toml
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
 from services.common.zenoh_session import ZenohConfig, open_session
-from services.learner import ppo
+from services.learner import estimator_training, ppo
 from sim import compact, observations
 from sim.env import ROLE_ONE_HOT
-from sim.networks import PolicyNetworks, policy_params
+from sim.networks import PolicyNetworks, networks_for, policy_params
 
 log = logging.getLogger("pounce.learner")
 
@@ -69,12 +69,11 @@ class LearnerFile:
     env: EnvSection = EnvSection()
     learner: LearnerServiceConfig = LearnerServiceConfig()
     ppo: ppo.PPOConfig = ppo.PPOConfig()
+    estimator: estimator_training.EstimatorTrainConfig = estimator_training.EstimatorTrainConfig()
 
 
 def load_learner_file(path, overrides=None) -> LearnerFile:
-    file = load_toml(LearnerFile, path, overrides, only=("run", "zenoh", "env", "learner", "ppo"))
-    file.env.require_privileged("learner")
-    return file
+    return load_toml(LearnerFile, path, overrides, only=("run", "zenoh", "env", "learner", "ppo", "estimator"))
 
 
 def params_message(role: str, state: ppo.LearnerState, version: int, checkpoint_id: str) -> bytes:
@@ -94,7 +93,13 @@ class Learner:
         self.layout = compact.Layout(ocfg, file.env.obs, ROLE_ONE_HOT[role])
         actor_width = observations.width(observations.variant_slots(ocfg, file.env.obs))
         critic_width = observations.width(observations.critic_slots(ocfg))
-        self.networks = PolicyNetworks(actor_width, critic_width, 12)
+        if file.env.obs in observations.VISION_VARIANTS:
+            # The estimator needs the env's LiDAR (ray directions, encoding): a one-env copy,
+            # never stepped.
+            self.networks = networks_for(file.env.make(1))
+        else:
+            self.networks = PolicyNetworks(actor_width, critic_width, 12)
+        self.vision = self.networks.vision
         self.checkpoint_dir = pathlib.Path(self.cfg.checkpoint_dir.format(run=self.run, role=role))
         self.rejected = Rejections(f"learner[{role}]")
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
@@ -105,9 +110,21 @@ class Learner:
         self.stop = threading.Event()
         self._update = jax.jit(self._update_fn)
 
-    def _update_fn(self, state, c: compact.CompactTrajectory, key):
-        traj, terminated, truncated = compact.rebuild(self.layout, c)
-        return ppo.update(state, self.networks, traj, terminated, truncated, key, self.file.ppo)
+    def _update_fn(self, state, estimator_opt, c: compact.CompactTrajectory, v, key):
+        """One PPO update, and for vision one estimator update on the same window."""
+        k_ppo, k_est = jax.random.split(key)
+        traj, terminated, truncated = compact.rebuild(self.layout, c, v)
+        state, metrics = ppo.update(state, self.networks, traj, terminated, truncated, k_ppo, self.file.ppo)
+        if v is None:
+            return state, estimator_opt, metrics
+        vision = {"lidar": v.lidar, "visible": v.visible.astype(jnp.float32),
+                  "target": v.target.astype(jnp.float32), "memory0": v.memory0.astype(jnp.float32)}
+        batch = estimator_training.batch_of(self.networks, traj, vision, terminated, truncated)
+        est, estimator_opt, em = estimator_training.update(
+            state.params["estimator"], estimator_opt, batch, self.networks, self.file.estimator, k_est)
+        truth = (state.update_step < self.file.estimator.ground_truth_visibility_updates).astype(jnp.float32)
+        state = state.replace(params={**state.params, "estimator": est, "estimator_truth": truth})
+        return state, estimator_opt, {**metrics, **em}
 
     # --- state ---
 
@@ -163,6 +180,11 @@ class Learner:
             if msg.role != self.role:
                 raise wire.WireError("wrong_role", f"{msg.role} trajectory on the {self.role} learner")
             c = compact.from_arrays(msg.arrays, self.layout, self.cfg.max_truncated)
+            v = None
+            if self.vision is not None:
+                T, B = c.log_prob.shape
+                v = compact.vision_from_arrays(msg.arrays, T, B, self.vision.config.actor_extra, self.vision.rays,
+                                               self.vision.config.gru)
         except wire.WireError as err:
             self.rejected(err.kind, str(err))
             return None
@@ -175,7 +197,7 @@ class Learner:
             self.counters["dropped_stale"] += 1
             return None
         self.lags.append(lag)
-        return c, lag
+        return (c, v), lag
 
     def _note_terrain(self, msg):
         """Each actor's latest terrain difficulty distribution and level cap (from the
@@ -211,6 +233,10 @@ class Learner:
         version = max(self.load_version(), int(state.update_step)) + 1
         self.store_version(version)
         key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), int(state.update_step))
+        # The estimator's own Adam state (vision only; restarts with the process, its weights
+        # are in the checkpoint).
+        estimator_opt = ({} if self.vision is None
+                         else estimator_training.optimizer(self.file.estimator).init(state.params["estimator"]))
         instance = f"{self.role}-{os.getpid()}"
         with open_session(self.file.zenoh) as session:
             league = LeagueClient(session, self.run, timeout_s=30.0)
@@ -241,10 +267,10 @@ class Learner:
                     self.counters["trajectories"] += 1
                     if len(pending) < self.cfg.trajectories_per_update:
                         continue
-                    batch = pending[0] if len(pending) == 1 else _concat(pending)
+                    batch, vision = _concat(pending)
                     pending = []
                     key, k = jax.random.split(key)
-                    state, metrics = self._update(state, batch, k)
+                    state, estimator_opt, metrics = self._update(state, estimator_opt, batch, vision, k)
                     steps = int(np.prod(batch.log_prob.shape))
                     env_steps += steps
                     self.counters["updates"] += 1
@@ -271,7 +297,19 @@ class Learner:
         log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
 
 
-def _concat(items: list[compact.CompactTrajectory]) -> compact.CompactTrajectory:
+def _concat(items: list[tuple]) -> tuple:
+    """(CompactTrajectory, VisionCompact | None) pairs side by side along the env axis (same T)."""
+    if len(items) == 1:
+        return items[0]
+    vision = None
+    if items[0][1] is not None:
+        vision = compact.VisionCompact(*(
+            np.concatenate([getattr(v, name) for _, v in items], axis=0 if name == "memory0" else 1)
+            for name in compact.VisionCompact._fields))
+    return _concat_compact([c for c, _ in items]), vision
+
+
+def _concat_compact(items: list[compact.CompactTrajectory]) -> compact.CompactTrajectory:
     """Trajectories side by side along the env axis (same T); truncation indices re-based."""
     T, B = items[0].log_prob.shape
     out = {}

@@ -32,7 +32,7 @@ def test_every_shipped_profile_validates(name):
     ('[zenoh]\ntls_root_ca = "ca.pem"\n', "go together"),
     ('[nonsense]\nx = 1\n', "unknown key 'nonsense'"),
     ('[curriculum]\nmin_episodes = 0\n', "min_episodes"),
-    ('[env]\nobs = "full_vision"\n', "train-fused"),
+    ('[estimator]\nminibatchez = 2\n', "estimator.'minibatchez'"),
 ])
 def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
     path = tmp_path / "p.toml"

@@ -114,15 +114,6 @@ def test_a_full_vision_iteration_trains_the_estimator_beside_ppo(tmp_path):
     assert float(after["prey"].params["estimator_truth"]) == 1.0
 
 
-def test_the_service_pipeline_rejects_vision_variants_clearly(tmp_path):
-    from services.actor_pool.service import load_actor_pool_file
-
-    profile = tmp_path / "p.toml"
-    profile.write_text('[env]\nobs = "full_vision"\n')
-    with pytest.raises(ConfigError, match="train-fused"):
-        load_actor_pool_file(profile)
-
-
 @pytest.mark.parametrize("name", ["fused_cpu", "fused_gpu", "fused_gpu_constrained"])
 def test_every_shipped_fused_profile_loads(name):
     from tests.league_db.conftest import ROOT

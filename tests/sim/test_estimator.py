@@ -36,7 +36,7 @@ def test_vision_variants_drop_the_privileged_slots():
 def test_the_env_carries_lidar_visibility_and_targets(vision_env):
     state = vision_env.reset(jax.random.PRNGKey(0), spawn={"predator": (0.0, 0.0, 0.0), "prey": (2.0, 0.0, 0.0)})
     obs = state.obs["predator"]
-    assert obs["lidar"].shape == (2, SMALL_LIDAR.rays) and obs["lidar"].dtype == jnp.bfloat16
+    assert obs["lidar"].shape == (2, SMALL_LIDAR.rays) and obs["lidar"].dtype == jnp.uint8
     assert np.all(np.asarray(obs["visible"]) == 1.0)  # the prey stands 2 m straight ahead
     np.testing.assert_allclose(np.asarray(obs["estimator_target"])[:, :3], [[2.0, 0.0, 0.0]] * 2, atol=1e-4)
 
@@ -44,7 +44,7 @@ def test_the_env_carries_lidar_visibility_and_targets(vision_env):
 def _batch(key, t=4, b=3, k=SMALL_LIDAR.rays, h=10, g=estimator.EstimatorConfig().gru):
     ks = jax.random.split(key, 4)
     return estimator.EstimatorBatch(
-        lidar=jax.random.uniform(ks[0], (t, b, k), maxval=10.0).astype(jnp.bfloat16),
+        lidar=jax.random.randint(ks[0], (t, b, k), 0, 256).astype(jnp.uint8),
         history=jax.random.normal(ks[1], (t, b, h, 33)),
         visible=(jax.random.uniform(ks[2], (t, b)) > 0.5).astype(jnp.float32),
         target=jax.random.normal(ks[3], (t, b, 6)),
@@ -69,11 +69,12 @@ def test_the_masked_loss_ignores_invisible_steps_and_bptt_gradients_are_finite(v
     leaves = jax.tree_util.tree_leaves(grads)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
     assert sum(float(jnp.sum(jnp.abs(x))) for x in leaves) > 0
-    # Truncated BPTT reaches back through the GRU: the first step's inputs move the last loss.
-    last = lambda lidar: estimator.loss(params, cfg, encode, batch._replace(  # noqa: E731
-        lidar=lidar, visible=batch.visible.at[:-1].set(0.0)))[0]
-    g_lidar = jax.grad(lambda x: last(x.astype(jnp.bfloat16)))(batch.lidar.astype(jnp.float32))
-    assert float(jnp.abs(g_lidar[0, 1]).sum()) > 0  # env 1 has no episode start in the window
+    # Truncated BPTT reaches back through the GRU: step 0's input moves the last step's output,
+    # except across an episode start (env 0 starts a new episode at step 2: memory zeroed).
+    last = lambda history: jnp.sum(estimator.unroll(params, cfg, encode, batch._replace(history=history)).position[-1])  # noqa: E731
+    g_history = jax.grad(last)(batch.history)
+    assert float(jnp.abs(g_history[0, 1]).sum()) > 0
+    assert float(jnp.abs(g_history[0, 0]).sum()) == 0
 
 
 def test_the_memory_is_written_by_the_policy_and_zeroed_at_an_auto_reset(vision_env):

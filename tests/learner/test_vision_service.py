@@ -1,54 +1,53 @@
-"""Vision trajectories through the service pipeline's format: an actor's rollout, compacted
-with its VisionCompact, encoded on the wire, decoded by a learner, rebuilt to the same PPO and
-estimator inputs, and one learner update that trains the estimator."""
+"""Vision trajectories through the service pipeline's format, in one process: an actor-pool
+worker's rollout (compacted with its VisionCompact), encoded on the wire, decoded by a
+learner, rebuilt to the same PPO inputs (PPO's ratio is 1 on fresh data), and one learner
+update that trains the estimator."""
+
+import threading
 
 import jax
 import numpy as np
 
+from services.actor_pool.service import Worker, load_actor_pool_file
 from services.common import wire
+from services.learner import estimator_training
 from services.learner.service import Learner, load_learner_file
 from sim import compact
-from sim.env import ROLE_ONE_HOT
-from sim.networks import networks_for, policy_params
-from sim.rollout import make_rollout
+from sim.networks import gaussian_log_prob
 
-OVERRIDES = {"env.obs": "full_vision", "env.lidar.beams": 4, "env.lidar.azimuths": 24, "learner.max_truncated": 8,
-             "env.episode_steps": 5, "ppo.minibatches": 2, "estimator.minibatches": 2}
+SHARED = {"env.obs": "full_vision", "env.lidar.beams": 4, "env.lidar.azimuths": 24, "env.episode_steps": 5}
 
 
 def test_a_vision_trajectory_travels_and_trains_the_estimator_on_the_learner(tmp_path):
-    file = load_learner_file(None, {**OVERRIDES, "learner.checkpoint_dir": str(tmp_path / "ckpt")})
-    env = file.env.make(4)
-    networks = networks_for(env)
-    params = {r: policy_params(networks.init(jax.random.PRNGKey(i))) for i, r in enumerate(("predator", "prey"))}
-    state, traj = jax.jit(make_rollout(env, networks, horizon=8))(params, env.reset(jax.random.PRNGKey(0)),
-                                                                   jax.random.PRNGKey(1))
-    layout = compact.Layout(env.config.observation, "full_vision", ROLE_ONE_HOT["prey"])
-    c = compact.compact(layout, traj.roles["prey"], traj.terminated, traj.truncated, 8)
-    v = compact.compact_vision(networks.env_actor_obs_size, traj.roles["prey"], traj.vision["prey"])
-    c = compact.with_behaviour_log_prob(layout, c, networks, params["prey"], v)
-    arrays = {**compact.to_arrays(jax.device_get(c)), **compact.vision_to_arrays(jax.device_get(v))}
+    pool = load_actor_pool_file(None, {**SHARED, "actor_pool.num_envs": 4, "actor_pool.horizon": 8,
+                                       "actor_pool.max_truncated": 8, "actor_pool.state_dir": str(tmp_path)})
+    worker = Worker(pool, 0, threading.Event())
+    params = {r: worker.template for r in ("predator", "prey")}
+    _, out, _, _ = worker.step(params, worker.env.reset(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+    arrays = worker._arrays(jax.device_get(out["prey"]))
+    assert arrays["vision/lidar"].dtype == np.uint8 and arrays["vision/lidar"].shape == (8, 4, 96)
     payload = wire.encode(wire.Message("trajectory", "prey", arrays, param_version=1, actor_id="a"))
-    print(f"{len(payload) / (8 * 4):.0f} bytes per agent-step with {env.config.lidar.rays} rays")
 
+    file = load_learner_file(None, {**SHARED, "learner.max_truncated": 8, "ppo.minibatches": 2,
+                                    "estimator.minibatches": 2, "learner.checkpoint_dir": str(tmp_path / "ckpt")})
     learner = Learner(file, "prey")
-    (c2, v2), lag = learner.parse("k", payload, version=1)
+    (c, v), lag = learner.parse("k", payload, version=1)
     assert lag == 0
-    np.testing.assert_array_equal(np.asarray(v2.lidar), np.asarray(traj.vision["prey"]["lidar"]))
-    rebuilt, _, _ = compact.rebuild(learner.layout, c2, v2)
-    np.testing.assert_allclose(np.asarray(rebuilt.actor_obs), np.asarray(traj.roles["prey"].actor_obs),
-                               atol=2e-2, rtol=2e-3)  # float16 on the wire
+    rebuilt, _, _ = compact.rebuild(learner.layout, c, v)
+    assert rebuilt.actor_obs.shape[-1] == learner.networks.actor_obs_size
+    mean, log_std = learner.networks.distribution(worker.template, rebuilt.actor_obs)
+    np.testing.assert_allclose(np.asarray(gaussian_log_prob(rebuilt.action, mean, log_std)), np.asarray(c.log_prob),
+                               atol=1e-3)  # the behaviour log-prob the actor sent: ratio 1
 
-    learner_state, _ = learner.initial_state()
-    opt = __import__("services.learner.estimator_training", fromlist=["x"]).optimizer(file.estimator).init(
-        learner_state.params["estimator"])
-    new_state, _, metrics = learner._update(learner_state, opt, c2, v2, jax.random.PRNGKey(2))
+    state, _ = learner.initial_state()
+    opt = estimator_training.optimizer(file.estimator).init(state.params["estimator"])
+    new_state, _, metrics = learner._update(state, opt, c, v, jax.random.PRNGKey(2))
     assert np.isfinite(float(metrics["estimator/loss"])) and np.isfinite(float(metrics["loss/value"]))
     moved = jax.tree_util.tree_map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
-                                   learner_state.params["estimator"], new_state.params["estimator"])
+                                   state.params["estimator"], new_state.params["estimator"])
     assert max(jax.tree_util.tree_leaves(moved)) > 0
 
     # A vision trajectory without its vision arrays is rejected and counted, not a crash.
-    bare = wire.encode(wire.Message("trajectory", "prey", compact.to_arrays(jax.device_get(c)), param_version=1))
-    assert learner.parse("k", bare, version=1) is None
+    bare = {k: a for k, a in arrays.items() if not k.startswith(compact.VISION_PREFIX)}
+    assert learner.parse("k", wire.encode(wire.Message("trajectory", "prey", bare, param_version=1)), version=1) is None
     assert learner.rejected.snapshot()

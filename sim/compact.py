@@ -16,7 +16,7 @@ with_behaviour_log_prob`), so on fresh data PPO's ratio is 1 on the learner too.
 Vision variants add a `VisionCompact` (arrays named `vision/...` on the wire): the estimator
 output the actor acted on (its latent and visibility, float16: the learner cannot recompute it
 without the behaviour estimator), the LiDAR range codes (one byte per ray, as the env keeps
-them), visibility, the estimator targets and the memory at the window's start. That is ~3.7 kB
+them), visibility, the estimator targets and the memory at the window's start. That is ~3.9 kB
 per agent-step with the default 3600 rays, so vision trajectories are ~15x larger than
 privileged ones.
 """

@@ -90,10 +90,11 @@ def init(cfg: EstimatorConfig, key, rays: int, history_len: int):
     )
 
 
-def actor_extra(out: EstimatorOutput, visible_truth=None):
-    """What the actor receives: [sg(latent), visibility] (the truth instead of the estimate
-    when given)."""
-    visibility = jax.nn.sigmoid(out.visibility_logit) if visible_truth is None else visible_truth
+def actor_extra(out: EstimatorOutput, visible_truth, truth_weight):
+    """What the actor receives: [sg(latent), visibility], the visibility being the truth where
+    truth_weight is 1 and the estimate where it is 0."""
+    estimate = jax.nn.sigmoid(out.visibility_logit)
+    visibility = truth_weight * visible_truth + (1.0 - truth_weight) * estimate
     return jax.lax.stop_gradient(jnp.concatenate([out.latent, visibility[..., None]], -1))
 
 

@@ -167,8 +167,7 @@ class Lidar:
         origin = base_pos + jnp.concatenate(
             [geometry.yaw_frame_to_world(jnp.asarray(cfg.sensor_offset_m[:2]), yaw), jnp.asarray(cfg.sensor_offset_m[2:])]
         )
-        planar = geometry.yaw_frame_to_world(self.directions[:, :2], yaw)
-        directions = jnp.concatenate([planar, self.directions[:, 2:]], -1)
+        directions = _to_world(self.directions, yaw)
         static = ray_planes(origin, directions, *self.planes)
         if terrain_boxes is not None:
             static = jnp.minimum(static, ray_boxes(origin, directions, *terrain_boxes))
@@ -203,10 +202,14 @@ class Lidar:
         return jnp.concatenate([rho[:, None] * self.directions, rho[:, None], self._angles], -1)
 
 
+def _to_world(directions, yaw):
+    """Yaw-frame ray directions [K, 3] -> world (the beams keep their elevation)."""
+    return jnp.concatenate([geometry.yaw_frame_to_world(directions[:, :2], yaw), directions[:, 2:]], -1)
+
+
 def scan_world_directions(cfg: LidarConfig, yaw):
     """World directions [K, 3] of one agent's rays (for references and renderers)."""
-    d = jnp.asarray(ray_directions(cfg))
-    return jnp.concatenate([geometry.yaw_frame_to_world(d[:, :2], yaw), d[:, 2:]], -1)
+    return _to_world(jnp.asarray(ray_directions(cfg)), yaw)
 
 
 __all__ = ["POINT_WIDTH", "BodyGeoms", "Lidar", "LidarConfig", "ray_directions", "visible_geoms"]

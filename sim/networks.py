@@ -131,9 +131,7 @@ class PolicyNetworks:
             params["estimator"], self.vision.encode(obs["lidar"]),
             self.estimator_history(obs["actor"]), memory,
         )
-        truth = params["estimator_truth"]
-        visibility = truth * obs["visible"] + (1.0 - truth) * jax.nn.sigmoid(out.visibility_logit)
-        extra = jax.lax.stop_gradient(jnp.concatenate([out.latent, visibility[..., None]], -1))
+        extra = estimator.actor_extra(out, obs["visible"], params["estimator_truth"])
         return jnp.concatenate([obs["actor"], extra], -1), out.memory
 
     def distribution(self, params, actor_obs):

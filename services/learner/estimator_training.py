@@ -66,3 +66,12 @@ def update(params, opt_state, batch: estimator.EstimatorBatch, networks, cfg: Es
 
     (params, opt_state), metrics = jax.lax.scan(minibatch, (params, opt_state), order)
     return params, opt_state, jax.tree_util.tree_map(jnp.mean, metrics)
+
+
+def train_learner(learner, estimator_opt, batch: estimator.EstimatorBatch, networks, cfg: EstimatorTrainConfig, key):
+    """The estimator step after a PPO update: trains `learner.params["estimator"]` on the
+    window and sets the ground-truth-visibility flag for the next rollouts ->
+    (learner, estimator_opt, metrics)."""
+    params, estimator_opt, metrics = update(learner.params["estimator"], estimator_opt, batch, networks, cfg, key)
+    truth = (learner.update_step < cfg.ground_truth_visibility_updates).astype(jnp.float32)
+    return learner.replace(params={**learner.params, "estimator": params, "estimator_truth": truth}), estimator_opt, metrics

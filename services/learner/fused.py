@@ -143,12 +143,8 @@ class FusedTrainer:
             if self.vision:
                 batch = estimator_training.batch_of(self.networks, traj.roles[role], traj.vision[role],
                                                     traj.terminated, traj.truncated)
-                est, new_estimator_opt[role], em = estimator_training.update(
-                    learner.params["estimator"], estimator_opt[role], batch, self.networks, self.cfg.estimator,
-                    k_update[len(ROLES) + i],
-                )
-                truth = (learner.update_step < self.cfg.estimator.ground_truth_visibility_updates).astype(jnp.float32)
-                learner = learner.replace(params={**learner.params, "estimator": est, "estimator_truth": truth})
+                learner, new_estimator_opt[role], em = estimator_training.train_learner(
+                    learner, estimator_opt[role], batch, self.networks, self.cfg.estimator, k_update[len(ROLES) + i])
                 m.update(em)
             new_learners[role] = learner
             metrics.update({f"{role}/{name}": value for name, value in m.items()})

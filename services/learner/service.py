@@ -120,10 +120,8 @@ class Learner:
         vision = {"lidar": v.lidar, "visible": v.visible.astype(jnp.float32),
                   "target": v.target.astype(jnp.float32), "memory0": v.memory0.astype(jnp.float32)}
         batch = estimator_training.batch_of(self.networks, traj, vision, terminated, truncated)
-        est, estimator_opt, em = estimator_training.update(
-            state.params["estimator"], estimator_opt, batch, self.networks, self.file.estimator, k_est)
-        truth = (state.update_step < self.file.estimator.ground_truth_visibility_updates).astype(jnp.float32)
-        state = state.replace(params={**state.params, "estimator": est, "estimator_truth": truth})
+        state, estimator_opt, em = estimator_training.train_learner(
+            state, estimator_opt, batch, self.networks, self.file.estimator, k_est)
         return state, estimator_opt, {**metrics, **em}
 
     # --- state ---

@@ -13,7 +13,8 @@ after a warm-up call that compiles.
 A vision row steps the env with its LiDAR (10 x 360 rays per agent) and runs the estimator
 forward for both roles every step (what acting costs beyond the policy MLP); its `vs base`
 column is the ratio to the privileged row at the same B and terrain, and a `lidar` row times
-the LiDAR alone (both agents of every env on a fixed state), in rays/s.
+the LiDAR alone (both agents of every env on a fixed state), in rays/s, and an `estimator` row
+the estimator forward alone per PointNet compute dtype (`--estimator-dtypes`), in agent-steps/s.
 
 The constrained family runs at difficulty 1 (every slot live: the tallest walls, all clutter);
 its raw baseline steps the same per-env models (the layout written into the terrain geoms).
@@ -76,7 +77,34 @@ def measure_lidar(batch_size: int, repeats: int, terrain: str = "flat"):
     return batch_size * 2 * env.config.lidar.rays / seconds
 
 
-def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", obs: str = "privileged"):
+def measure_estimator(batch_size: int, repeats: int, point_dtype: str = "float32"):
+    """Agent-steps/s of the estimator forward alone (both roles of every env on a fixed
+    full-vision observation): what acting adds beyond the LiDAR and the policy MLP."""
+    import dataclasses
+
+    from sim.networks import networks_for, policy_params
+    from sim.vision_config import EstimatorConfig
+
+    env = make_env("flat", obs="full_vision", num_envs=batch_size,
+                   estimator=dataclasses.replace(EstimatorConfig(), point_dtype=point_dtype))
+    networks = networks_for(env)
+    params = policy_params(networks.init(jax.random.PRNGKey(2)))
+    state = env.reset(jax.random.PRNGKey(0))
+
+    @jax.jit
+    def forward(obs, memory):
+        out = []
+        for role in ("predator", "prey"):
+            role_obs = {k: v for k, v in obs[role].items() if k != "critic"}
+            out.append(networks.actor_input(params, role_obs, memory[role])[0])
+        return out
+
+    seconds = _time(forward, state.obs, state.info["memory"], repeats=repeats)
+    return batch_size * 2 / seconds
+
+
+def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", obs: str = "privileged",
+            raw_rate: float | None = None):
     from sim.networks import networks_for, policy_params
 
     env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0)
@@ -124,9 +152,10 @@ def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", 
         state, dones = jax.lax.scan(policy_step, state, jnp.arange(horizon, dtype=jnp.float32))
         return state.data.qpos, dones.sum()
 
-    raw_s = _time(raw_rollout, state.data, repeats=repeats)
-    env_s = _time(env_rollout, state, repeats=repeats)
     steps = batch_size * horizon
+    # The raw baseline depends only on (B, terrain): measured once, passed in for other obs.
+    raw_s = steps / raw_rate if raw_rate else _time(raw_rollout, state.data, repeats=repeats)
+    env_s = _time(env_rollout, state, repeats=repeats)
     return {
         "batch_size": batch_size,
         "terrain": terrain,
@@ -144,6 +173,8 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--terrains", nargs="+", default=["flat"], help="terrain families, e.g. flat constrained")
     parser.add_argument("--obs", nargs="+", default=["privileged"], help="observation variants")
+    parser.add_argument("--estimator-dtypes", nargs="*", default=["float32", "bfloat16"],
+                        help="PointNet compute dtypes for the estimator-alone rows (vision runs only)")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
 
@@ -167,9 +198,10 @@ def main(argv=None):
     for b in args.batch_sizes:
         flat_rate = None
         for terrain in args.terrains:
-            base_rate = None
+            base_rate = raw_rate = None
             for obs in args.obs:
-                row = measure(b, args.horizon, args.repeats, terrain=terrain, obs=obs)
+                row = measure(b, args.horizon, args.repeats, terrain=terrain, obs=obs, raw_rate=raw_rate)
+                raw_rate = row["raw_steps_per_s"]
                 if obs == args.obs[0]:
                     base_rate = row["env_steps_per_s"]
                     if terrain == "flat":
@@ -187,6 +219,11 @@ def main(argv=None):
                 rays = measure_lidar(b, args.repeats, terrain)
                 rows.append({"batch_size": b, "terrain": terrain, "lidar_rays_per_s": rays})
                 print(f"{terrain:>12} {'lidar':>15} {b:6d} {rays:15.3g} rays/s", flush=True)
+        if any(o != "privileged" for o in args.obs):
+            for dtype in args.estimator_dtypes:
+                rate = measure_estimator(b, args.repeats, dtype)
+                rows.append({"batch_size": b, "estimator_point_dtype": dtype, "estimator_agent_steps_per_s": rate})
+                print(f"{'estimator':>12} {dtype:>15} {b:6d} {rate:15.3g} agent-steps/s", flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump({"header": header, "rows": rows}, f, indent=1)

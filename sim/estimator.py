@@ -42,14 +42,15 @@ class EstimatorOutput(NamedTuple):
 class PointNet(nn.Module):
     hidden: tuple[int, ...]
     token: int
+    dtype: str = "float32"  # of the per-point layers; the pooled projection is float32
 
     @nn.compact
     def __call__(self, points):  # [B, K, 7]
-        x = points
+        x = points.astype(self.dtype)
         for width in self.hidden:
-            x = nn.elu(nn.Dense(width)(x))
-        x = nn.LayerNorm()(x)
-        return nn.Dense(self.token)(jnp.max(x, axis=-2))
+            x = nn.elu(nn.Dense(width, dtype=self.dtype)(x))
+        x = nn.LayerNorm(dtype=self.dtype)(x)
+        return nn.Dense(self.token)(jnp.max(x, axis=-2).astype(jnp.float32))
 
 
 class ProprioTCN(nn.Module):
@@ -69,7 +70,8 @@ class Estimator(nn.Module):
     @nn.compact
     def __call__(self, points, history, memory) -> EstimatorOutput:
         c = self.cfg
-        tokens = jnp.stack([PointNet(c.point_hidden, c.token)(points), ProprioTCN(c.tcn_channels, c.token)(history)], 1)
+        lidar_token = PointNet(c.point_hidden, c.token, c.point_dtype)(points)
+        tokens = jnp.stack([lidar_token, ProprioTCN(c.tcn_channels, c.token)(history)], 1)
         tokens = tokens + self.param("token_embedding", nn.initializers.normal(0.02), (2, c.token))
         attended = nn.MultiHeadDotProductAttention(num_heads=c.attention_heads)(nn.LayerNorm()(tokens))
         tokens = tokens + attended

@@ -53,12 +53,12 @@ def ray_directions(cfg: LidarConfig) -> np.ndarray:
 
 def ray_planes(origin, directions, pos, rot, half_xy):
     """Front faces of finite planes (local +z normal, |x|, |y| <= half_xy) [P]."""
-    o = jnp.einsum("pji,pj->pi", rot, origin[None] - pos)  # [P, 3]
-    d = jnp.einsum("pji,kj->kpi", rot, directions)  # [K, P, 3]
-    t = -o[None, :, 2] / jnp.where(jnp.abs(d[..., 2]) < _EPS, -_EPS, d[..., 2])
-    hit = o[None, :, 0] + t * d[..., 0], o[None, :, 1] + t * d[..., 1]
-    valid = (d[..., 2] < -_EPS) & (t >= 0)
-    valid &= (jnp.abs(hit[0]) <= half_xy[None, :, 0]) & (jnp.abs(hit[1]) <= half_xy[None, :, 1])
+    offset = origin[None] - pos  # [P, 3]
+    o = boxes.to_local(rot, tuple(offset[None, :, j] for j in range(3)))  # 3 x [1, P]
+    d = boxes.to_local(rot, boxes.columns(directions))  # 3 x [K, P]
+    t = -o[2] / jnp.where(jnp.abs(d[2]) < _EPS, -_EPS, d[2])
+    valid = (d[2] < -_EPS) & (t >= 0)
+    valid &= (jnp.abs(o[0] + t * d[0]) <= half_xy[None, :, 0]) & (jnp.abs(o[1] + t * d[1]) <= half_xy[None, :, 1])
     return jnp.min(jnp.where(valid, t, jnp.inf), axis=-1)
 
 
@@ -77,33 +77,39 @@ def _quadratic_first(a, half_b, c):
     return jnp.where((disc < 0) | (jnp.abs(a) < _EPS), jnp.inf, t)
 
 
+def _dot_rows(directions, vectors):
+    """directions [K, 3] . vectors [N, 3] -> [K, N], as multiply-adds (see boxes.to_local)."""
+    dx, dy, dz = boxes.columns(directions)
+    return dx * vectors[None, :, 0] + dy * vectors[None, :, 1] + dz * vectors[None, :, 2]
+
+
+def _sphere_first(directions, m, radius):
+    """Unit rays from m = origin - centre [N, 3] against spheres of radius [N] -> [K, N]."""
+    b = _dot_rows(directions, m)
+    c = jnp.sum(m * m, -1)[None] - radius[None] ** 2
+    return _quadratic_first(jnp.ones_like(b), b, c)
+
+
 def ray_spheres(origin, directions, centre, radius):
     """Spheres [N]."""
-    m = origin[None] - centre  # [N, 3]
-    b = directions @ m.T  # [K, N]
-    c = jnp.sum(m * m, -1)[None] - radius[None] ** 2
-    return jnp.min(_quadratic_first(jnp.ones_like(b), b, c), axis=-1)
+    return jnp.min(_sphere_first(directions, origin[None] - centre, radius), axis=-1)
 
 
 def ray_capsules(origin, directions, centre, axis, half_length, radius):
     """Capsules [N]: segment centre +- half_length * axis (unit), grown by radius."""
     m = origin[None] - centre  # [N, 3]
-    da = directions @ axis.T  # [K, N]
+    da = _dot_rows(directions, axis)  # [K, N]
     ma = jnp.sum(m * axis, -1)[None]  # [1, N]
     # The side: |m_perp + t d_perp|^2 = r^2, with the hit's axial coordinate inside the segment.
     a = 1.0 - da * da
-    half_b = directions @ m.T - da * ma
+    half_b = _dot_rows(directions, m) - da * ma
     c = jnp.sum(m * m, -1)[None] - ma * ma - radius[None] ** 2
     t_side = _quadratic_first(a, half_b, c)
     along = ma + t_side * da
-    t_side = jnp.where(jnp.abs(along) <= half_length[None], t_side, jnp.inf)
-    t_caps = []
+    t = jnp.where(jnp.abs(along) <= half_length[None], t_side, jnp.inf)
     for sign in (-1.0, 1.0):
-        cap = centre + sign * half_length[:, None] * axis
-        mc = origin[None] - cap
-        t_caps.append(_quadratic_first(jnp.ones_like(da), directions @ mc.T,
-                                       jnp.sum(mc * mc, -1)[None] - radius[None] ** 2))
-    return jnp.min(jnp.minimum(t_side, jnp.minimum(*t_caps)), axis=-1)
+        t = jnp.minimum(t, _sphere_first(directions, m - sign * half_length[:, None] * axis, radius))
+    return jnp.min(t, axis=-1)
 
 
 # --- the sensor -----------------------------------------------------------------------------

@@ -29,6 +29,13 @@ class EstimatorConfig:
     attention_heads: int = 4
     gru: int = 128
     latent: int = 32
+    point_dtype: str = "float32"
+    """Compute dtype of the PointNet's per-point layers ("float32" or "bfloat16"). Its
+    [agents, 3600, 64] activations are the estimator's memory traffic; params stay float32."""
+
+    def __post_init__(self):
+        if self.point_dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"estimator point_dtype must be 'float32' or 'bfloat16', not {self.point_dtype!r}")
 
     @property
     def actor_extra(self) -> int:

@@ -97,3 +97,24 @@ def test_the_memory_is_written_by_the_policy_and_zeroed_at_an_auto_reset(vision_
     running = env.step(env.reset(jax.random.PRNGKey(5)).replace(info={**carried.info, "step": jnp.zeros(2, jnp.int32)}), zero)
     assert float(running.done.max()) == 0.0
     np.testing.assert_array_equal(np.asarray(running.info["memory"]["prey"]), 1.0)
+
+
+def test_a_bfloat16_pointnet_tracks_the_float32_one_and_bad_dtypes_are_refused():
+    # The same params run the per-point layers in bfloat16 (the GPU's cheaper option): the
+    # outputs stay close to float32 and its gradients are float32 and finite.
+    cfg32 = estimator.EstimatorConfig()
+    cfg16 = estimator.EstimatorConfig(point_dtype="bfloat16")
+    params = estimator.init(cfg32, jax.random.PRNGKey(0), SMALL_LIDAR.rays, 10)
+    points = jax.random.uniform(jax.random.PRNGKey(1), (3, SMALL_LIDAR.rays, 7), minval=-1.0)
+    history = jax.random.normal(jax.random.PRNGKey(2), (3, 10, 33))
+    memory = jnp.zeros((3, cfg32.gru))
+    out32 = estimator.Estimator(cfg32).apply(params, points, history, memory)
+    out16 = estimator.Estimator(cfg16).apply(params, points, history, memory)
+    assert out16.latent.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(out16.latent), np.asarray(out32.latent), atol=0.05)
+    assert float(jnp.max(jnp.abs(out16.latent - out32.latent))) > 0  # it really ran in bfloat16
+    grads = jax.grad(lambda p: jnp.sum(estimator.Estimator(cfg16).apply(p, points, history, memory).position))(params)
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(x.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(x))) for x in leaves)
+    with pytest.raises(ValueError, match="point_dtype"):
+        estimator.EstimatorConfig(point_dtype="float16")

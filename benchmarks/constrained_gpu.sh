@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Issue 9 on the GPU machine, one device call each (after benchmarks/gpu_session.sh):
 #   [BENCH_SIZES="4096"] bash benchmarks/constrained_gpu.sh bench OUT   # flat vs constrained, vision vs privileged
-#   bash benchmarks/constrained_gpu.sh train OUT SECONDS [RUN_DIR]   # fused chunk, resumes RUN_DIR
+#   bash benchmarks/constrained_gpu.sh vision OUT   # privileged / partial / full vision, LiDAR, estimator
+#   [PROFILE=deploy/profiles/...toml] bash benchmarks/constrained_gpu.sh train OUT SECONDS [RUN_DIR]
+#     (a fused chunk, resumes RUN_DIR; the profile defaults to fused_gpu_constrained.toml)
 # A training chunk stops itself with SIGINT after SECONDS (the trainer then checkpoints), and
 # copies the metrics and only the latest checkpoint pair to OUT/run (what $OUT can bring back).
 set -uo pipefail
@@ -12,12 +14,15 @@ case $phase in
       --repeats 2 --json "$out/sim_constrained.json"
     python3 benchmarks/sim_throughput.py --batch-sizes 4096 --obs privileged partial_vision full_vision \
       --repeats 2 --json "$out/sim_vision.json" ;;
+  vision)
+    python3 benchmarks/sim_throughput.py --batch-sizes ${BENCH_SIZES:-4096} --obs privileged partial_vision full_vision \
+      --repeats 2 --json "$out/sim_vision.json" ;;
   train)
     seconds=$3 run=${4:-$out/run}
     resume=()
     if [[ -f $run/metrics.jsonl ]]; then resume=(--resume); fi
     timeout -s INT "$seconds" python3 -m services.cli train-fused \
-      --config deploy/profiles/fused_gpu_constrained.toml --run-dir "$run" --no-progress "${resume[@]}"
+      --config "${PROFILE:-deploy/profiles/fused_gpu_constrained.toml}" --run-dir "$run" --no-progress "${resume[@]}"
     echo "trainer exit $?"
     if [[ $run != "$out/run" ]]; then
       mkdir -p "$out/run/checkpoints"

@@ -30,7 +30,7 @@ from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E40
 from tests.league_db.conftest import free_port  # noqa: E402
 
 
-def profile(tmp, endpoint, workers, num_envs, horizon, inbox=8):
+def profile(tmp, endpoint, workers, num_envs, horizon, inbox=8, pace=0):
     text = f"""
 [run]
 name = "bench"
@@ -49,6 +49,7 @@ workers = {workers}
 num_envs = {num_envs}
 horizon = {horizon}
 matchmaking = false
+max_rollouts_per_version = {pace}
 """
     path = tmp / "profile.toml"
     path.write_text(text)
@@ -67,7 +68,7 @@ def totals(session):
 
 def pipeline(args, tmp):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    path = profile(tmp, endpoint, args.workers, args.num_envs, args.horizon, args.inbox)
+    path = profile(tmp, endpoint, args.workers, args.num_envs, args.horizon, args.inbox, args.pace)
     procs = []
 
     def start(fraction, *cmd):
@@ -146,6 +147,8 @@ def main(argv=None):
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--learner-fraction", type=float, default=0.15)
     parser.add_argument("--inbox", type=int, default=8, help="learner inbox (trajectories); BLOCK when full")
+    parser.add_argument("--pace", type=int, default=1,
+                        help="actor_pool.max_rollouts_per_version (0: actors never wait for new params)")
     parser.add_argument("--warmup-timeout", type=float, default=900.0)
     parser.add_argument("--json")
     args = parser.parse_args(argv)

@@ -38,6 +38,7 @@ import threading
 import time
 from typing import Any
 
+from services.actor_pool.pace import PaceThrottle
 from services.common.config import EnvSection, RunSection, load_toml
 from services.common.files import write_atomic
 from services.common.zenoh_session import ZenohConfig
@@ -70,6 +71,12 @@ class ActorPoolConfig:
     state_dir: str = "runs/{run}/actor_pool"
     """Where each worker keeps its terrain curriculum level (curriculum-w<i>.json), so a
     restarted pool never demotes."""
+    max_rollouts_per_version: int = 0
+    """Pace (services/actor_pool/pace.py): publish at most this many trajectories per role
+    under one param version, then wait for the next version; 0: never wait (the learners'
+    max_policy_lag drops what arrives too stale)."""
+    pace_timeout_s: float = 10.0
+    """The longest a paced worker waits for a new version before it rolls out anyway."""
     devices: tuple[str, ...] = ()
     """Cards for the workers, round-robin (worker i: CUDA_VISIBLE_DEVICES = devices[i % n]);
     empty: every worker sees what the pool sees."""
@@ -77,6 +84,8 @@ class ActorPoolConfig:
     def __post_init__(self):
         if self.workers < 1 or self.num_envs < 1 or self.horizon < 1 or self.assignment_rollouts < 1:
             raise ValueError("actor_pool.workers, num_envs, horizon and assignment_rollouts must be >= 1")
+        if self.max_rollouts_per_version < 0 or self.pace_timeout_s <= 0:
+            raise ValueError("actor_pool.max_rollouts_per_version must be >= 0 and pace_timeout_s > 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +152,7 @@ class Worker:
         self.rejected = Rejections(f"actor[{self.actor_id}]")
         self.latest: dict[str, tuple] = {}  # role -> (version, checkpoint_id, params)
         self.lock = threading.Lock()
+        self.pace = PaceThrottle(self.cfg.max_rollouts_per_version, self.cfg.pace_timeout_s)
         self.sequence = 0
         self.counters = {"rollouts": 0, "agent_steps": 0, "bytes_sent": 0, "results_reported": 0,
                          "results_pending": 0, "assignments_same_era": 0, "assignments_league": 0,
@@ -166,6 +176,7 @@ class Worker:
             current = self.latest.get(msg.role)
             if current is None or msg.param_version >= current[0]:
                 self.latest[msg.role] = (msg.param_version, str(msg.meta.get("checkpoint_id", "")), params)
+        self.pace.saw_version(msg.role, msg.param_version)
 
     def wait_for_params(self, session):
         from services.common import keys
@@ -270,6 +281,7 @@ class Worker:
                         assignment, rollouts_left = new, self.cfg.assignment_rollouts
                         self.counters["assignments_league" if new.frozen_id else "assignments_same_era"] += 1
                     rollouts_left -= 1
+                    self.pace.wait(assignment.learning, self.stop)
                     with self.lock:
                         snapshot = dict(self.latest)
                     if assignment.frozen_id:  # the league opponent acts with its frozen params
@@ -295,8 +307,11 @@ class Worker:
                         )
                         payload = wire.encode(msg)
                         publishers[role].put(payload)
+                        self.pace.sent(role, snapshot[role][0])
                         self.counters["bytes_sent"] += len(payload)
                     self.counters["rollouts"] += 1
+                    self.counters["pace_wait_s"] = round(self.pace.waited_s, 3)
+                    self.counters["pace_timeouts"] = self.pace.timeouts
                     self.counters["agent_steps"] += len(assignment.learning) * self.cfg.horizon * self.cfg.num_envs
                     if self.cfg.report_results:
                         result = self._result(jax.device_get(counts), snapshot)

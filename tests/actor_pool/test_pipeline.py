@@ -53,6 +53,8 @@ horizon = 8
 max_truncated = 8
 assignment_rollouts = 2
 match_retry_s = 1.0
+max_rollouts_per_version = 1
+pace_timeout_s = 20.0
 state_dir = "{tmp}/actor_pool"
 [ppo]
 minibatches = 4
@@ -141,8 +143,12 @@ def logs(stack):
 def test_trajectories_reach_the_learners_and_new_params_come_back(stack):
     for role in ("predator", "prey"):
         assert stack.watcher.wait(role, lambda v, u: len(u) and max(u) >= 3, 900), logs(stack)
-    learners, _ = statuses_of(stack)
+    learners, actors = statuses_of(stack)
     assert learners["predator"]["counters"]["trajectories"] >= 3
+    # Paced actors (one rollout per param version): every rollout after the first waited for a
+    # new prey version or timed out (+1: the statuses are read at slightly different times).
+    pace = actors[0]["counters"]
+    assert pace["rollouts"] <= learners["prey"]["counters"]["version"] + pace["pace_timeouts"] + 1, (pace, learners)
     assert learners["prey"]["median_policy_lag"] is not None and learners["prey"]["median_policy_lag"] <= 8
     # The constrained terrain's difficulty distribution reaches the learners (3 levels, cap 1).
     terrain = learners["predator"]["terrain"]

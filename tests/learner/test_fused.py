@@ -114,7 +114,8 @@ def test_a_full_vision_iteration_trains_the_estimator_beside_ppo(tmp_path):
     assert float(after["prey"].params["estimator_truth"]) == 1.0
 
 
-@pytest.mark.parametrize("name", ["fused_cpu", "fused_gpu", "fused_gpu_constrained"])
+@pytest.mark.parametrize("name", ["fused_cpu", "fused_gpu", "fused_gpu_constrained", "fused_gpu_partial_vision",
+                                  "fused_gpu_full_vision"])
 def test_every_shipped_fused_profile_loads(name):
     from tests.league_db.conftest import ROOT
 

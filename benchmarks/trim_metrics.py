@@ -12,6 +12,10 @@ KEEP = (
     "episodes/caught", "episodes/safe_zone", "episodes/timeout", "episodes/pred_fell", "episodes/prey_fell",
     "predator/loss/value", "prey/loss/value", "predator/ppo/approx_kl", "prey/ppo/approx_kl",
     "predator/ppo/action_std", "prey/ppo/action_std",
+    "curriculum/level", "curriculum/difficulty", "terrain/level_mean",
+    "predator/estimator/loss", "prey/estimator/loss",
+    "predator/estimator/visibility_accuracy", "prey/estimator/visibility_accuracy",
+    "predator/estimator/position_mse", "prey/estimator/position_mse",
 )
 
 

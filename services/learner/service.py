@@ -56,6 +56,10 @@ class LearnerServiceConfig:
     max_truncated: int = 256
     """Padding of the per-trajectory list of timed-out steps (one compiled shape)."""
     seed: int = 0
+    data_parallel: bool = False
+    """Split each PPO batch over every card this process sees (deploy's CUDA_VISIBLE_DEVICES
+    for the learner) with the params replicated (services/learner/data_parallel.py); false or
+    one card: the first card only."""
 
 
 
@@ -108,7 +112,16 @@ class Learner:
         self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
         self.terrain: dict[str, dict] = {}  # actor id -> its latest terrain level share and cap
         self.stop = threading.Event()
-        self._update = jax.jit(self._update_fn)
+        self.data_parallel = None
+        if self.cfg.data_parallel and len(jax.local_devices()) > 1:
+            from services.learner.data_parallel import DataParallel
+
+            self.data_parallel = DataParallel()
+            self.counters["data_parallel_cards"] = self.data_parallel.size
+            # Every output (state, optimiser state, metrics) comes back replicated on the mesh.
+            self._update = jax.jit(self._update_fn, out_shardings=self.data_parallel.replicated)
+        else:
+            self._update = jax.jit(self._update_fn)
 
     def _update_fn(self, state, estimator_opt, c: compact.CompactTrajectory, v, key):
         """One PPO update, and for vision one estimator update on the same window."""
@@ -235,6 +248,8 @@ class Learner:
         # are in the checkpoint).
         estimator_opt = ({} if self.vision is None
                          else estimator_training.optimizer(self.file.estimator).init(state.params["estimator"]))
+        if self.data_parallel is not None:
+            state, estimator_opt = self.data_parallel.place_state((state, estimator_opt))
         instance = f"{self.role}-{os.getpid()}"
         with open_session(self.file.zenoh) as session:
             league = LeagueClient(session, self.run, timeout_s=30.0)
@@ -267,6 +282,8 @@ class Learner:
                         continue
                     batch, vision = _concat(pending)
                     pending = []
+                    if self.data_parallel is not None:
+                        (batch, vision), _ = self.data_parallel.place_batch(batch, vision)
                     key, k = jax.random.split(key)
                     state, estimator_opt, metrics = self._update(state, estimator_opt, batch, vision, k)
                     steps = int(np.prod(batch.log_prob.shape))

@@ -30,7 +30,7 @@ from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E40
 from tests.league_db.conftest import free_port  # noqa: E402
 
 
-def profile(tmp, endpoint, workers, num_envs, horizon, inbox=8, pace=0):
+def profile(tmp, endpoint, workers, num_envs, horizon, inbox=8, pace=0, placement=None, trajectories_per_update=1):
     text = f"""
 [run]
 name = "bench"
@@ -44,6 +44,8 @@ endpoint = "{endpoint}"
 checkpoint_dir = "{tmp}/learner_{{role}}"
 checkpoint_every = 50
 inbox = {inbox}
+trajectories_per_update = {trajectories_per_update}
+data_parallel = {"true" if placement is not None and placement.data_parallel else "false"}
 [actor_pool]
 workers = {workers}
 num_envs = {num_envs}
@@ -51,6 +53,8 @@ horizon = {horizon}
 matchmaking = false
 max_rollouts_per_version = {pace}
 """
+    if placement is not None:
+        text += "devices = [" + ", ".join(f'"{d}"' for d in placement.actor_devices) + "]\n"
     path = tmp / "profile.toml"
     path.write_text(text)
     return path
@@ -66,23 +70,34 @@ def totals(session):
     return learned, sent, produced, lags, versions
 
 
-def pipeline(args, tmp):
+def pipeline(args, tmp, placement=None):
+    """The services on this host's cards: all on the default one, or as `placement`
+    (deploy/placement.py) puts them -> learned env-steps/s, bytes, lag."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    path = profile(tmp, endpoint, args.workers, args.num_envs, args.horizon, args.inbox, args.pace)
+    workers = placement.workers if placement is not None else args.workers
+    path = profile(tmp, endpoint, workers, args.num_envs, args.horizon, args.inbox, args.pace, placement,
+                   args.trajectories_per_update)
     procs = []
 
-    def start(fraction, *cmd):
+    def start(fraction, *cmd, cards=None):
         env = dict(os.environ, XLA_PYTHON_CLIENT_MEM_FRACTION=str(fraction))
+        if cards is not None:
+            env["CUDA_VISIBLE_DEVICES"] = cards
         log = open(tmp / f"{cmd[0]}-{len(procs)}.log", "wb")
         procs.append(subprocess.Popen([sys.executable, "-m", "services.cli", "service", *cmd, "--config", str(path)],
                                       cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
 
-    start(0.01, "league-db")
+    start(0.01, "league-db", cards="0" if placement is not None else None)
     time.sleep(1.0)
-    start(args.learner_fraction, "learner", "--role", "predator")
-    start(args.learner_fraction, "learner", "--role", "prey")
-    # The pool's workers inherit the fraction: the pool process itself imports no JAX.
-    start((1.0 - 2 * args.learner_fraction - 0.05) / args.workers, "actor-pool")
+    if placement is None:
+        start(args.learner_fraction, "learner", "--role", "predator")
+        start(args.learner_fraction, "learner", "--role", "prey")
+        # The pool's workers inherit the fraction: the pool process itself imports no JAX.
+        start((1.0 - 2 * args.learner_fraction - 0.05) / args.workers, "actor-pool")
+    else:  # the pool sets each worker's CUDA_VISIBLE_DEVICES from actor_pool.devices
+        start(placement.learner_fraction, "learner", "--role", "predator", cards=placement.learner_predator)
+        start(placement.learner_fraction, "learner", "--role", "prey", cards=placement.learner_prey)
+        start(placement.worker_fraction, "actor-pool")
     session = open_session(ZenohConfig(connect=(endpoint,)))
     try:
         deadline = time.monotonic() + args.warmup_timeout
@@ -112,6 +127,7 @@ def pipeline(args, tmp):
         "learned_env_steps_per_s": (l1 - l0) / 2 / dt,
         "bytes_per_agent_step": (s1 - s0) / max(1, p1 - p0),
         "median_policy_lag": sorted(lags)[len(lags) // 2] if lags else None,
+        "wire_bytes_per_s": (s1 - s0) / dt,
     }
 
 
@@ -128,12 +144,13 @@ def fused(args, tmp):
     state = trainer.env.reset(__import__("jax").random.PRNGKey(1))
     import jax
 
+    opt = trainer.init_estimator_optimizers(learners)
     for i in range(2):  # compile
-        learners, state, m = trainer.iteration_fn(learners, state, jax.random.PRNGKey(i))
+        learners, opt, state, m = trainer.iteration_fn(learners, opt, state, jax.random.PRNGKey(i))
     jax.block_until_ready(m)
     t0, n = time.monotonic(), 0
     while time.monotonic() - t0 < args.seconds:
-        learners, state, m = trainer.iteration_fn(learners, state, jax.random.PRNGKey(100 + n))
+        learners, opt, state, m = trainer.iteration_fn(learners, opt, state, jax.random.PRNGKey(100 + n))
         n += 1
     jax.block_until_ready(m)
     return {"learned_env_steps_per_s": n * trainer.env_steps_per_iteration / (time.monotonic() - t0)}
@@ -149,6 +166,7 @@ def main(argv=None):
     parser.add_argument("--inbox", type=int, default=8, help="learner inbox (trajectories); BLOCK when full")
     parser.add_argument("--pace", type=int, default=1,
                         help="actor_pool.max_rollouts_per_version (0: actors never wait for new params)")
+    parser.add_argument("--trajectories-per-update", type=int, default=1, help="learner.trajectories_per_update")
     parser.add_argument("--warmup-timeout", type=float, default=900.0)
     parser.add_argument("--json")
     args = parser.parse_args(argv)

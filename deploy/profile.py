@@ -55,17 +55,21 @@ class MemoryFractions:
 
 @dataclasses.dataclass(frozen=True)
 class Devices:
-    """CUDA_VISIBLE_DEVICES per service kind ("": every card visible), e.g. learner = "1"."""
+    """CUDA_VISIBLE_DEVICES per service kind ("": every card visible), e.g. learner = "1";
+    learner_predator / learner_prey put one role elsewhere, e.g. "0,1" with
+    learner.data_parallel (its PPO batch split over both cards)."""
 
     league_db: str = ""
     router: str = ""
     learner: str = ""
+    learner_predator: str = ""
+    learner_prey: str = ""
     actor_pool: str = ""
     evaluator: str = ""
     dashboard: str = ""
 
     def of(self, service: str) -> str:
-        return getattr(self, _kind(service))
+        return getattr(self, service, "") or getattr(self, _kind(service))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -62,3 +62,25 @@ def test_card_placement_is_checked_against_the_host():
     assert "no GPU" in check_devices(path, sections, cards=None)
     local = resolve("local")
     assert check_devices(local, load_deploy(read_profile(local)), cards=None) is None
+
+
+def test_the_placement_spreads_every_card_alike_and_the_deploy_script_uses_per_role_cards():
+    from deploy.placement import spread
+    from deploy.profile import Devices
+
+    one = spread(1)
+    assert (one.learner_predator, one.learner_prey, one.actor_devices) == ("0", "0", ("0", "0"))
+    assert not one.data_parallel and one.learner_fraction * 2 + one.worker_fraction * 2 <= 1.0
+    four = spread(4, workers_per_card=2)
+    assert (four.learner_predator, four.learner_prey) == ("0,1", "2,3") and four.data_parallel
+    assert sorted(four.actor_devices) == ["0", "0", "1", "1", "2", "2", "3", "3"]
+    assert four.learner_fraction + 2 * four.worker_fraction <= 1.0  # what one card carries
+    three = spread(3)
+    assert three.learner_prey == "1,2" and three.data_parallel
+    text = tomllib.loads(four.toml())
+    assert text["actor_pool"]["devices"] == list(four.actor_devices) and text["learner"]["data_parallel"] is True
+    with pytest.raises(ValueError, match="at least one card"):
+        spread(0)
+    devices = Devices(learner="0", learner_prey="2,3")
+    assert devices.of("learner_prey") == "2,3" and devices.of("learner_predator") == "0"
+    assert devices.of("actor_pool") == ""

@@ -3,7 +3,8 @@
 #   [BENCH_SIZES="4096"] bash benchmarks/constrained_gpu.sh bench OUT   # flat vs constrained, vision vs privileged
 #   bash benchmarks/constrained_gpu.sh vision OUT   # privileged / partial / full vision, LiDAR, estimator
 #   [PROFILE=deploy/profiles/...toml] bash benchmarks/constrained_gpu.sh train OUT SECONDS [RUN_DIR]
-#     (a fused chunk, resumes RUN_DIR; the profile defaults to fused_gpu_constrained.toml)
+#     (a fused chunk, resumes RUN_DIR; the profile defaults to fused_gpu_constrained.toml;
+#      NUM_ENVS=4096 overrides the profile's envs)
 # A training chunk stops itself with SIGINT after SECONDS (the trainer then checkpoints), and
 # copies the metrics and only the latest checkpoint pair to OUT/run (what $OUT can bring back).
 set -uo pipefail
@@ -22,7 +23,8 @@ case $phase in
     resume=()
     if [[ -f $run/metrics.jsonl ]]; then resume=(--resume); fi
     timeout -s INT "$seconds" python3 -m services.cli train-fused \
-      --config "${PROFILE:-deploy/profiles/fused_gpu_constrained.toml}" --run-dir "$run" --no-progress "${resume[@]}"
+      --config "${PROFILE:-deploy/profiles/fused_gpu_constrained.toml}" --run-dir "$run" --no-progress \
+      ${NUM_ENVS:+--num-envs "$NUM_ENVS"} "${resume[@]}"
     echo "trainer exit $?"
     if [[ $run != "$out/run" ]]; then
       mkdir -p "$out/run/checkpoints"

@@ -51,6 +51,12 @@ class CompactTrajectory(NamedTuple):
     truncated_features: jax.Array  # [K, F] float16: their final states
 
 
+# Which axis of each field is the env axis (None: not per env), for anything that joins or
+# splits trajectories along the envs (the learner's batching, its data-parallel sharding).
+ENV_AXIS = {"features": 1, "history0": 0, "action": 1, "log_prob": 1, "reward": 1, "flags": 1,
+            "bootstrap_features": 0, "truncated_index": None, "truncated_features": None}
+
+
 class Layout:
     """Where each slot sits in the full obs and in the compact features (from the slot table)."""
 
@@ -103,6 +109,8 @@ class VisionCompact(NamedTuple):
     target: jax.Array  # [T, B, 6] float16
     memory0: jax.Array  # [B, G] float16
 
+
+VISION_ENV_AXIS = {"actor_extra": 1, "lidar": 1, "visible": 1, "target": 1, "memory0": 0}
 
 VISION_PREFIX = "vision/"
 

@@ -31,26 +31,23 @@ def replicated(m: Mesh) -> NamedSharding:
     return NamedSharding(m, PartitionSpec())
 
 
-def _env_axis(m: Mesh, axis: int) -> NamedSharding:
-    return NamedSharding(m, PartitionSpec(*([None] * axis), AXIS))
+def _split_on(m: Mesh, axis: int | None) -> NamedSharding:
+    """Split along `axis` (the env axis), or replicated where a field is not per env."""
+    return replicated(m) if axis is None else NamedSharding(m, PartitionSpec(*([None] * axis), AXIS))
 
 
 def batch_shardings(m: Mesh, vision: bool):
-    """Shardings of (CompactTrajectory, VisionCompact | None): [T, B, ...] fields on axis 1,
-    [B, ...] fields on axis 0, the padded truncated-step list replicated."""
-    steps, envs, rep = _env_axis(m, 1), _env_axis(m, 0), replicated(m)
-    traj = compact.CompactTrajectory(
-        features=steps, history0=envs, action=steps, log_prob=steps, reward=steps, flags=steps,
-        bootstrap_features=envs, truncated_index=rep, truncated_features=rep,
-    )
+    """Shardings of (CompactTrajectory, VisionCompact | None), each field split on its env
+    axis (compact.ENV_AXIS); the padded truncated-step list replicated."""
+    traj = compact.CompactTrajectory(**{name: _split_on(m, axis) for name, axis in compact.ENV_AXIS.items()})
     if not vision:
         return traj, None
-    return traj, compact.VisionCompact(actor_extra=steps, lidar=steps, visible=steps, target=steps, memory0=envs)
+    return traj, compact.VisionCompact(**{name: _split_on(m, axis) for name, axis in compact.VISION_ENV_AXIS.items()})
 
 
 class DataParallel:
-    """Places a learner's state and batches on the mesh; `shardable` says whether a batch of
-    B envs splits evenly (else it runs replicated, warned once)."""
+    """Places a learner's state and batches on the mesh; `place_batch` also says whether the
+    batch was split (B envs that do not divide over the cards run replicated, warned once)."""
 
     def __init__(self, devices=None):
         self.mesh = mesh(devices)

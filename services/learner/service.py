@@ -318,9 +318,9 @@ def _concat(items: list[tuple]) -> tuple:
         return items[0]
     vision = None
     if items[0][1] is not None:
-        vision = compact.VisionCompact(*(
-            np.concatenate([getattr(v, name) for _, v in items], axis=0 if name == "memory0" else 1)
-            for name in compact.VisionCompact._fields))
+        vision = compact.VisionCompact(**{
+            name: np.concatenate([getattr(v, name) for _, v in items], axis=axis)
+            for name, axis in compact.VISION_ENV_AXIS.items()})
     return _concat_compact([c for c, _ in items]), vision
 
 
@@ -328,12 +328,9 @@ def _concat_compact(items: list[compact.CompactTrajectory]) -> compact.CompactTr
     """Trajectories side by side along the env axis (same T); truncation indices re-based."""
     T, B = items[0].log_prob.shape
     out = {}
-    for name in compact.CompactTrajectory._fields:
-        parts = [getattr(c, name) for c in items]
-        if name in ("features", "action", "log_prob", "reward", "flags"):
-            out[name] = np.concatenate(parts, axis=1)
-        elif name in ("history0", "bootstrap_features"):
-            out[name] = np.concatenate(parts, axis=0)
+    for name, axis in compact.ENV_AXIS.items():
+        if axis is not None:  # the truncated-step list is re-based below
+            out[name] = np.concatenate([getattr(c, name) for c in items], axis=axis)
     total_b = B * len(items)
     idx, feats = [], []
     for i, c in enumerate(items):

@@ -103,6 +103,9 @@ def load(path: str | os.PathLike, target: Any) -> tuple[Any, dict[str, Any], str
 
 
 def latest(directory: str | os.PathLike, pattern: str = "*.ckpt") -> pathlib.Path | None:
-    """The newest checkpoint in `directory` by name (names carry zero-padded iteration numbers)."""
-    files = sorted(pathlib.Path(directory).glob(pattern))
+    """The newest complete checkpoint in `directory` by name (names carry zero-padded iteration
+    numbers). `save` writes the .sha256 last, so a file without one is a save that a crash cut
+    short: it is passed over and the one before it resumes (`load` still refuses such a file
+    when it is named)."""
+    files = [f for f in sorted(pathlib.Path(directory).glob(pattern)) if f.with_name(f.name + ".sha256").is_file()]
     return files[-1] if files else None

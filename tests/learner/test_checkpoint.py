@@ -50,6 +50,19 @@ def test_missing_hash_and_wrong_structure_are_rejected(tmp_path, learner):
         checkpoint.load(path, state)
 
 
+def test_latest_passes_over_a_save_cut_short_by_a_crash(tmp_path, learner):
+    # A SIGKILL between the file and its .sha256 (written last) must not stop a restart:
+    # the newest complete checkpoint resumes.
+    _, state = learner
+    checkpoint.save(tmp_path / "step-0000000002.ckpt", state, {"update": 2})
+    checkpoint.save(tmp_path / "step-0000000004.ckpt", state, {"update": 4})
+    assert checkpoint.latest(tmp_path, "step-*.ckpt").name == "step-0000000004.ckpt"
+    (tmp_path / "step-0000000004.ckpt.sha256").unlink()
+    assert checkpoint.latest(tmp_path, "step-*.ckpt").name == "step-0000000002.ckpt"
+    (tmp_path / "step-0000000002.ckpt.sha256").unlink()
+    assert checkpoint.latest(tmp_path, "step-*.ckpt") is None
+
+
 def test_not_a_checkpoint(tmp_path, learner):
     _, state = learner
     path = tmp_path / "d.ckpt"

@@ -22,6 +22,13 @@ case $phase in
     seconds=$3 run=${4:-$out/run}
     resume=()
     if [[ -f $run/metrics.jsonl ]]; then resume=(--resume); fi
+    # JAX's compilation cache travels with the run (a vision iteration compiles for ~200 s on
+    # the H200): unpacked from RUN_DIR/jax_cache.tar, packed again into OUT/run when small enough
+    # to come back (16 MiB a file). A cache from another card or jax is simply not hit.
+    cache=/tmp/pounce_jax_cache
+    mkdir -p "$cache"
+    if [[ -f $run/jax_cache.tar ]]; then tar -xf "$run/jax_cache.tar" -C "$cache"; fi
+    export JAX_COMPILATION_CACHE_DIR=$cache
     timeout -s INT "$seconds" python3 -m services.cli train-fused \
       --config "${PROFILE:-deploy/profiles/fused_gpu_constrained.toml}" --run-dir "$run" --no-progress \
       ${NUM_ENVS:+--num-envs "$NUM_ENVS"} "${resume[@]}"
@@ -37,5 +44,10 @@ case $phase in
         case $f in "${last/.prey./.predator.}"*|"$last"*) ;; *) rm -f "$f" ;; esac
       done
     fi
+    mkdir -p "$out/run"
+    tar -cf "$out/run/jax_cache.tar" -C "$cache" .
+    size=$(stat -c %s "$out/run/jax_cache.tar")
+    echo "jax cache: $size bytes"
+    if (( size > 15 * 1024 * 1024 )); then rm -f "$out/run/jax_cache.tar"; echo "jax cache too large to come back"; fi
     tail -1 "$out/run/metrics.jsonl" ;;
 esac

@@ -70,6 +70,21 @@ def totals(session):
     return learned, sent, produced, lags, versions
 
 
+def counters(session):
+    """The counters that explain a rate: per learner role its updates, trajectories and stale
+    drops; summed over the actor workers their rollouts and time spent waiting for params."""
+    out = {}
+    for s in query_status(session, keys.status_any("bench")):
+        c = s["counters"]
+        if s["service"] == "learner":
+            for name in ("updates", "trajectories", "dropped_stale"):
+                out[f"{s['role']}/{name}"] = c.get(name, 0)
+        elif s["service"] == "actor":
+            for name in ("rollouts", "pace_wait_s", "pace_timeouts"):
+                out[f"actors/{name}"] = out.get(f"actors/{name}", 0) + c.get(name, 0)
+    return out
+
+
 def pipeline(args, tmp, placement=None):
     """The services on this host's cards: all on the default one, or as `placement`
     (deploy/placement.py) puts them -> learned env-steps/s, bytes, lag."""
@@ -109,9 +124,11 @@ def pipeline(args, tmp, placement=None):
                 raise TimeoutError(f"pipeline did not warm up: {versions}")
             time.sleep(1.0)
         l0, s0, p0, _, _ = totals(session)
+        c0 = counters(session)
         t0 = time.monotonic()
         time.sleep(args.seconds)
         l1, s1, p1, lags, _ = totals(session)
+        c1 = counters(session)
         dt = time.monotonic() - t0
     finally:
         session.close()
@@ -128,6 +145,7 @@ def pipeline(args, tmp, placement=None):
         "bytes_per_agent_step": (s1 - s0) / max(1, p1 - p0),
         "median_policy_lag": sorted(lags)[len(lags) // 2] if lags else None,
         "wire_bytes_per_s": (s1 - s0) / dt,
+        "window_counters": {k: round(v - c0.get(k, 0), 3) for k, v in sorted(c1.items())},
     }
 
 
@@ -166,10 +184,18 @@ def main(argv=None):
     parser.add_argument("--inbox", type=int, default=8, help="learner inbox (trajectories); BLOCK when full")
     parser.add_argument("--pace", type=int, default=1,
                         help="actor_pool.max_rollouts_per_version (0: actors never wait for new params)")
-    parser.add_argument("--trajectories-per-update", type=int, default=1, help="learner.trajectories_per_update")
+    parser.add_argument("--trajectories-per-update", type=int, default=None,
+                        help="learner.trajectories_per_update (default: --workers, so that one update learns "
+                             "from as many envs as one fused iteration)")
     parser.add_argument("--warmup-timeout", type=float, default=900.0)
     parser.add_argument("--json")
     args = parser.parse_args(argv)
+    if args.trajectories_per_update is None:
+        args.trajectories_per_update = args.workers
+    if args.pace and args.pace * args.workers < args.trajectories_per_update:
+        parser.error(f"--pace {args.pace} x --workers {args.workers} sends fewer trajectories per version than "
+                     f"--trajectories-per-update {args.trajectories_per_update}: every update would wait out the "
+                     "pace timeout")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-pipeline-"))
     result = {"pipeline": pipeline(args, tmp), "fused": fused(args, tmp), "args": vars(args)}
     result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"]

@@ -2,6 +2,7 @@
 # Issue 9 on the GPU machine, one device call each (after benchmarks/gpu_session.sh):
 #   [BENCH_SIZES="4096"] bash benchmarks/constrained_gpu.sh bench OUT   # flat vs constrained, vision vs privileged
 #   bash benchmarks/constrained_gpu.sh vision OUT   # privileged / partial / full vision, LiDAR, estimator
+#   [PROFILE=...] bash benchmarks/constrained_gpu.sh iteration OUT   # s per fused vision iteration (estimator share)
 #   [PROFILE=deploy/profiles/...toml] bash benchmarks/constrained_gpu.sh train OUT SECONDS [RUN_DIR]
 #     (a fused chunk, resumes RUN_DIR; the profile defaults to fused_gpu_constrained.toml;
 #      NUM_ENVS=4096 overrides the profile's envs)
@@ -18,6 +19,10 @@ case $phase in
   vision)
     python3 benchmarks/sim_throughput.py --batch-sizes ${BENCH_SIZES:-4096} --obs privileged partial_vision full_vision \
       --repeats 2 --json "$out/sim_vision.json" ;;
+  iteration)  # seconds per fused vision iteration, estimator on all envs vs the profile's quarter
+    python3 benchmarks/fused_iteration.py --config "${PROFILE:-deploy/profiles/fused_gpu_full_vision.toml}" \
+      ${NUM_ENVS:+--num-envs "$NUM_ENVS"} --iterations 5 --settings estimator.train_fraction=1.0 "" \
+      --json "$out/fused_iteration.json" ;;
   train)
     seconds=$3 run=${4:-$out/run}
     resume=()

@@ -27,6 +27,30 @@ class EstimatorTrainConfig:
     """For this many first updates the actor gets the true visibility, not the estimate."""
     position_weight: float = 1.0
     velocity_weight: float = 1.0
+    train_fraction: float = 1.0
+    """Share of the envs whose windows train the estimator each update, drawn afresh every
+    update. Its truncated BPTT re-encodes every step's point cloud, the largest part of a vision
+    update; 1.0 (all envs) is the paper's setting, less trades estimator samples for speed."""
+
+    def __post_init__(self):
+        if not 0.0 < self.train_fraction <= 1.0:
+            raise ValueError(f"estimator train_fraction must be in (0, 1], not {self.train_fraction}")
+        if self.minibatches < 1:
+            raise ValueError(f"estimator minibatches must be >= 1, not {self.minibatches}")
+
+    def training_envs(self, num_envs: int) -> int:
+        """How many envs one update trains on (a multiple of `minibatches`)."""
+        n = int(round(num_envs * self.train_fraction)) // self.minibatches * self.minibatches
+        if n < self.minibatches or (self.train_fraction == 1.0 and num_envs % self.minibatches):
+            raise ValueError(f"num_envs {num_envs} x estimator train_fraction {self.train_fraction} does not split "
+                             f"into estimator minibatches {self.minibatches}")
+        return n
+
+
+def training_order(key, num_envs: int, cfg: EstimatorTrainConfig):
+    """The envs one update trains on, as [minibatches, envs each]: a random draw of
+    `cfg.training_envs(num_envs)` of them."""
+    return jax.random.permutation(key, num_envs)[: cfg.training_envs(num_envs)].reshape(cfg.minibatches, -1)
 
 
 def optimizer(cfg: EstimatorTrainConfig):
@@ -44,12 +68,10 @@ def batch_of(networks, traj_role, vision, terminated, truncated) -> estimator.Es
 
 
 def update(params, opt_state, batch: estimator.EstimatorBatch, networks, cfg: EstimatorTrainConfig, key):
-    """One pass over the window in `minibatches` env splits -> (params, opt_state, metrics)."""
+    """One pass over the window (the envs of `training_order`) in `minibatches` env splits
+    -> (params, opt_state, metrics)."""
     opt = optimizer(cfg)
-    num_envs = batch.memory0.shape[0]
-    if num_envs % cfg.minibatches:
-        raise ValueError(f"num_envs {num_envs} does not split into estimator.minibatches {cfg.minibatches}")
-    order = jax.random.permutation(key, num_envs).reshape(cfg.minibatches, -1)
+    order = training_order(key, batch.memory0.shape[0], cfg)
     grad_fn = jax.value_and_grad(estimator.loss, has_aux=True)
 
     def minibatch(carry, idx):

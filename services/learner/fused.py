@@ -68,6 +68,8 @@ class FusedConfig:
                 f"num_envs * horizon = {self.train.num_envs * self.train.horizon} must split into "
                 f"ppo.minibatches = {self.ppo.minibatches}"
             )
+        if self.env.obs != "privileged":
+            self.estimator.training_envs(self.train.num_envs)  # raises when the envs do not split
 
 
 def episode_stats(traj, num_levels: int = 1) -> dict[str, jax.Array]:

@@ -54,6 +54,10 @@ def test_config_errors_are_clear(tmp_path):
         load_toml(fused.FusedConfig, bad)
     with pytest.raises(ConfigError, match="minibatches"):
         load_toml(fused.FusedConfig, None, {"train.num_envs": 3, "train.horizon": 1})
+    with pytest.raises(ConfigError, match="estimator minibatches"):
+        load_toml(fused.FusedConfig, None, {"env.obs": "full_vision", "train.num_envs": 6})
+    with pytest.raises(ConfigError, match="train_fraction"):
+        load_toml(fused.FusedConfig, None, {"env.obs": "full_vision", "estimator.train_fraction": 2.0})
 
 
 def test_cli_rejects_a_missing_config_without_a_traceback(tmp_path):

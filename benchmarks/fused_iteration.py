@@ -36,6 +36,24 @@ def parse_setting(text: str) -> dict:
     return overrides
 
 
+def compiled(cfg):
+    """A fresh fused trainer for `cfg` after two iterations (the first compiles, the second
+    checks that nothing recompiles) -> (trainer, (learners, estimator opt, env state), compile s)."""
+    import jax
+
+    from services.learner import fused
+
+    trainer = fused.FusedTrainer(cfg)
+    learners = trainer.init_learners(jax.random.PRNGKey(0))
+    opt = trainer.init_estimator_optimizers(learners)
+    state = trainer.env.reset(jax.random.PRNGKey(1))
+    t0 = time.perf_counter()
+    for i in range(2):
+        learners, opt, state, metrics = trainer.iteration_fn(learners, opt, state, jax.random.PRNGKey(10 + i))
+    jax.block_until_ready(metrics)
+    return trainer, (learners, opt, state), time.perf_counter() - t0
+
+
 def measure(config, overrides: dict, iterations: int) -> dict:
     import jax
 
@@ -43,15 +61,7 @@ def measure(config, overrides: dict, iterations: int) -> dict:
     from services.learner import fused
 
     cfg = load_toml(fused.FusedConfig, config, {"train.checkpoint_every": 10**9, **overrides})
-    trainer = fused.FusedTrainer(cfg)
-    learners = trainer.init_learners(jax.random.PRNGKey(0))
-    opt = trainer.init_estimator_optimizers(learners)
-    state = trainer.env.reset(jax.random.PRNGKey(1))
-    t0 = time.perf_counter()
-    for i in range(2):  # the first call compiles; the second checks nothing recompiles
-        learners, opt, state, metrics = trainer.iteration_fn(learners, opt, state, jax.random.PRNGKey(10 + i))
-    jax.block_until_ready(metrics)
-    compile_s = time.perf_counter() - t0
+    trainer, (learners, opt, state), compile_s = compiled(cfg)
     times = []
     for i in range(iterations):
         t = time.perf_counter()

@@ -29,6 +29,9 @@ from services.common.plumbing import query_status  # noqa: E402
 from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E402
 from tests.league_db.conftest import free_port  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import fused_iteration  # noqa: E402
+
 
 def profile(tmp, endpoint, workers, num_envs, horizon, inbox=8, pace=0, placement=None, trajectories_per_update=1):
     text = f"""
@@ -60,8 +63,7 @@ max_rollouts_per_version = {pace}
     return path
 
 
-def totals(session):
-    statuses = query_status(session, keys.status_any("bench"))
+def totals(statuses):
     learned = sum(s["counters"]["agent_steps"] for s in statuses if s["service"] == "learner")
     sent = sum(s["counters"]["bytes_sent"] for s in statuses if s["service"] == "actor")
     produced = sum(s["counters"]["agent_steps"] for s in statuses if s["service"] == "actor")
@@ -70,11 +72,11 @@ def totals(session):
     return learned, sent, produced, lags, versions
 
 
-def counters(session):
+def counters(statuses):
     """The counters that explain a rate: per learner role its updates, trajectories and stale
     drops; summed over the actor workers their rollouts and time spent waiting for params."""
     out = {}
-    for s in query_status(session, keys.status_any("bench")):
+    for s in statuses:
         c = s["counters"]
         if s["service"] == "learner":
             for name in ("updates", "trajectories", "dropped_stale"):
@@ -116,20 +118,23 @@ def pipeline(args, tmp, placement=None):
     session = open_session(ZenohConfig(connect=(endpoint,)))
     try:
         deadline = time.monotonic() + args.warmup_timeout
+        def statuses():
+            return query_status(session, keys.status_any("bench"))
+
         while True:
-            _, _, _, _, versions = totals(session)
+            _, _, _, _, versions = totals(statuses())
             if len(versions) == 2 and min(versions.values()) >= 3:
                 break
             if time.monotonic() > deadline:
                 raise TimeoutError(f"pipeline did not warm up: {versions}")
             time.sleep(1.0)
-        l0, s0, p0, _, _ = totals(session)
-        c0 = counters(session)
+        first = statuses()
         t0 = time.monotonic()
         time.sleep(args.seconds)
-        l1, s1, p1, lags, _ = totals(session)
-        c1 = counters(session)
+        last = statuses()
         dt = time.monotonic() - t0
+        (l0, s0, p0, _, _), c0 = totals(first), counters(first)
+        (l1, s1, p1, lags, _), c1 = totals(last), counters(last)
     finally:
         session.close()
         for p in procs[::-1]:
@@ -157,15 +162,9 @@ def fused(args, tmp):
         "train.num_envs": args.num_envs * args.workers, "train.horizon": args.horizon, "train.iterations": 10**6,
         "train.run_dir": str(tmp / "fused"), "train.checkpoint_every": 10**6,
     })
-    trainer = fused_lib.FusedTrainer(cfg)
-    learners = trainer.init_learners(__import__("jax").random.PRNGKey(0))
-    state = trainer.env.reset(__import__("jax").random.PRNGKey(1))
     import jax
 
-    opt = trainer.init_estimator_optimizers(learners)
-    for i in range(2):  # compile
-        learners, opt, state, m = trainer.iteration_fn(learners, opt, state, jax.random.PRNGKey(i))
-    jax.block_until_ready(m)
+    trainer, (learners, opt, state), _ = fused_iteration.compiled(cfg)
     t0, n = time.monotonic(), 0
     while time.monotonic() - t0 < args.seconds:
         learners, opt, state, m = trainer.iteration_fn(learners, opt, state, jax.random.PRNGKey(100 + n))

@@ -28,6 +28,7 @@ from services.common import checkpoint
 from services.common import config as config_lib
 from services.common.config import EnvSection
 from services.learner import estimator_training, ppo
+from sim import observations
 from sim.curriculum import Curriculum
 from sim.terrain.config import CurriculumConfig
 from sim.networks import networks_for, policy_params
@@ -68,7 +69,7 @@ class FusedConfig:
                 f"num_envs * horizon = {self.train.num_envs * self.train.horizon} must split into "
                 f"ppo.minibatches = {self.ppo.minibatches}"
             )
-        if self.env.obs != "privileged":
+        if self.env.obs in observations.VISION_VARIANTS:
             self.estimator.training_envs(self.train.num_envs)  # raises when the envs do not split
 
 

@@ -7,23 +7,9 @@ import numpy as np
 import pytest
 
 from services.learner import estimator_training
-from sim import estimator, make_env
-from sim.lidar import LidarConfig
+from sim import make_env
 from sim.networks import networks_for
-
-SMALL_LIDAR = LidarConfig(beams=4, azimuths=24, min_elevation_rad=-0.1047, max_elevation_rad=0.0524)
-
-
-def _batch(key, t=3, b=8, k=SMALL_LIDAR.rays, h=10, g=estimator.EstimatorConfig().gru):
-    ks = jax.random.split(key, 4)
-    return estimator.EstimatorBatch(
-        lidar=jax.random.randint(ks[0], (t, b, k), 0, 256).astype(jnp.uint8),
-        history=jax.random.normal(ks[1], (t, b, h, 33)),
-        visible=jnp.ones((t, b)),
-        target=jax.random.normal(ks[3], (t, b, 6)),
-        starts=jnp.zeros((t, b)),
-        memory0=jnp.zeros((b, g)),
-    )
+from tests.sim.conftest import SMALL_LIDAR, estimator_batch
 
 
 def test_a_partial_update_learns_only_from_the_drawn_envs():
@@ -31,7 +17,7 @@ def test_a_partial_update_learns_only_from_the_drawn_envs():
     params = networks.init(jax.random.PRNGKey(0))["estimator"]
     cfg = estimator_training.EstimatorTrainConfig(minibatches=2, train_fraction=0.5)
     opt_state = estimator_training.optimizer(cfg).init(params)
-    batch, key = _batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
+    batch, key = estimator_batch(jax.random.PRNGKey(1), t=3, b=8, all_visible=True), jax.random.PRNGKey(2)
     order = np.asarray(estimator_training.training_order(key, 8, cfg))
     assert order.shape == (2, 2) and len(set(order.ravel())) == 4
     left_out = np.setdiff1d(np.arange(8), order.ravel())

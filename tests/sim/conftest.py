@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from sim import make_env
+from sim import estimator, make_env
+from sim.lidar import LidarConfig
 
 
 @pytest.fixture(scope="session")
@@ -44,3 +45,21 @@ def cenv2():
 
     return make_env("constrained", obs="privileged", num_envs=2, difficulty=1.0,
                     constrained=ConstrainedConfig(**SMALL_BANK))
+
+
+SMALL_LIDAR = LidarConfig(beams=4, azimuths=24, min_elevation_rad=-0.1047, max_elevation_rad=0.0524)  # -6 .. +3 deg
+
+
+def estimator_batch(key, t=4, b=3, k=SMALL_LIDAR.rays, h=10, g=estimator.EstimatorConfig().gru, all_visible=False):
+    """A random estimator window: T steps of B envs, env 0 starting a new episode at step 2;
+    the opponent visible at random steps, or at every step with `all_visible`."""
+    ks = jax.random.split(key, 4)
+    visible = jnp.ones((t, b)) if all_visible else (jax.random.uniform(ks[2], (t, b)) > 0.5).astype(jnp.float32)
+    return estimator.EstimatorBatch(
+        lidar=jax.random.randint(ks[0], (t, b, k), 0, 256).astype(jnp.uint8),
+        history=jax.random.normal(ks[1], (t, b, h, 33)),
+        visible=visible,
+        target=jax.random.normal(ks[3], (t, b, 6)),
+        starts=jnp.zeros((t, b)).at[2, 0].set(1.0),
+        memory0=jnp.zeros((b, g)),
+    )

@@ -7,12 +7,10 @@ import numpy as np
 import pytest
 
 from sim import estimator, make_env
-from sim.lidar import LidarConfig
 from sim.networks import networks_for, policy_params
 from sim.observations import slot_offsets
 from sim.rollout import make_rollout
-
-SMALL_LIDAR = LidarConfig(beams=4, azimuths=24, min_elevation_rad=-0.1047, max_elevation_rad=0.0524)  # -6 .. +3 deg
+from tests.sim.conftest import SMALL_LIDAR, estimator_batch
 
 
 @pytest.fixture(scope="module")
@@ -41,23 +39,11 @@ def test_the_env_carries_lidar_visibility_and_targets(vision_env):
     np.testing.assert_allclose(np.asarray(obs["estimator_target"])[:, :3], [[2.0, 0.0, 0.0]] * 2, atol=1e-4)
 
 
-def _batch(key, t=4, b=3, k=SMALL_LIDAR.rays, h=10, g=estimator.EstimatorConfig().gru):
-    ks = jax.random.split(key, 4)
-    return estimator.EstimatorBatch(
-        lidar=jax.random.randint(ks[0], (t, b, k), 0, 256).astype(jnp.uint8),
-        history=jax.random.normal(ks[1], (t, b, h, 33)),
-        visible=(jax.random.uniform(ks[2], (t, b)) > 0.5).astype(jnp.float32),
-        target=jax.random.normal(ks[3], (t, b, 6)),
-        starts=jnp.zeros((t, b)).at[2, 0].set(1.0),
-        memory0=jnp.zeros((b, g)),
-    )
-
-
 def test_the_masked_loss_ignores_invisible_steps_and_bptt_gradients_are_finite(vision_env):
     networks = networks_for(vision_env)
     params = networks.init(jax.random.PRNGKey(0))["estimator"]
     cfg, encode = networks.vision.config, networks.vision.encode
-    batch = _batch(jax.random.PRNGKey(1))
+    batch = estimator_batch(jax.random.PRNGKey(1))
     loss = lambda p, b: estimator.loss(p, cfg, encode, b)[0]  # noqa: E731
     base = loss(params, batch)
     invisible = batch.visible[..., None] == 0

@@ -6,6 +6,13 @@
 #   [PROFILE=deploy/profiles/...toml] bash benchmarks/constrained_gpu.sh train OUT SECONDS [RUN_DIR]
 #     (a fused chunk, resumes RUN_DIR; the profile defaults to fused_gpu_constrained.toml;
 #      NUM_ENVS=4096 overrides the profile's envs)
+#   bash benchmarks/constrained_gpu.sh vision-pair OUT SECONDS [FULL_SEED_DIR] [PARTIAL_SEED_DIR]
+#     (full and partial vision side by side on the one card, each a train chunk in its own
+#      process and half the GPU memory, so that their ~200 s compiles overlap; each run lives in
+#      runs/gpu_<obs>/ on the device machine, which a warm machine keeps for the next call, and is
+#      seeded from SEED_DIR when absent there; each comes back as OUT/<obs>.tar.partN:
+#      `cat OUT/full_vision.tar.part* | tar -xf - -C DEST` gives its metrics, latest checkpoint
+#      pair, log and, when ≤ 8 MiB, its JAX cache)
 # A training chunk stops itself with SIGINT after SECONDS (the trainer then checkpoints), and
 # copies the metrics and only the latest checkpoint pair to OUT/run (what $OUT can bring back).
 set -uo pipefail
@@ -30,7 +37,7 @@ case $phase in
     # JAX's compilation cache travels with the run (a vision iteration compiles for ~200 s on
     # the H200): unpacked from RUN_DIR/jax_cache.tar, packed again into OUT/run when small enough
     # to come back (16 MiB a file). A cache from another card or jax is simply not hit.
-    cache=/tmp/pounce_jax_cache
+    cache=${CACHE_DIR:-/tmp/pounce_jax_cache}
     mkdir -p "$cache"
     if [[ -f $run/jax_cache.tar ]]; then tar -xf "$run/jax_cache.tar" -C "$cache"; fi
     export JAX_COMPILATION_CACHE_DIR=$cache
@@ -39,6 +46,7 @@ case $phase in
       ${NUM_ENVS:+--num-envs "$NUM_ENVS"} "${resume[@]}"
     echo "trainer exit $?"
     if [[ $run != "$out/run" ]]; then
+      rm -rf "$out/run/checkpoints"  # an earlier chunk's copies (a warm machine keeps them)
       mkdir -p "$out/run/checkpoints"
       cp "$run/metrics.jsonl" "$out/run/"
       last=$(ls "$run"/checkpoints/iter-*.prey.ckpt | sort | tail -1)
@@ -53,6 +61,24 @@ case $phase in
     tar -cf "$out/run/jax_cache.tar" -C "$cache" .
     size=$(stat -c %s "$out/run/jax_cache.tar")
     echo "jax cache: $size bytes"
-    if (( size > 15 * 1024 * 1024 )); then rm -f "$out/run/jax_cache.tar"; echo "jax cache too large to come back"; fi
+    if (( size > ${CACHE_MAX_MIB:-15} * 1024 * 1024 )); then rm -f "$out/run/jax_cache.tar"; echo "jax cache too large to come back"; fi
     tail -1 "$out/run/metrics.jsonl" ;;
+  vision-pair)
+    seconds=$3
+    declare -A seed=([full_vision]=${4:-} [partial_vision]=${5:-})
+    # Grown on demand up to the fraction, so the two processes only hold what they use.
+    export XLA_PYTHON_CLIENT_PREALLOCATE=false XLA_PYTHON_CLIENT_MEM_FRACTION=0.47
+    for obs in full_vision partial_vision; do
+      run=runs/gpu_$obs
+      if [[ ! -f $run/metrics.jsonl && -n ${seed[$obs]} ]]; then
+        mkdir -p "$run" && cp -r "${seed[$obs]}"/. "$run"/ && chmod -R u+w "$run"
+      fi
+      # Both chunks' returns would be too many files: each packs into tar parts (16 MiB a file).
+      ( PROFILE=deploy/profiles/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
+          bash "$0" train "/tmp/pair_$obs" "$seconds" "$run" > "$out/$obs.log" 2>&1
+        cp "$out/$obs.log" "/tmp/pair_$obs/run/train.log"
+        tar -cf - -C "/tmp/pair_$obs/run" . | split -b 15M -d - "$out/$obs.tar.part" ) &
+    done
+    wait
+    tail -n 3 "$out"/*.log ;;
 esac

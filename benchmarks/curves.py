@@ -2,11 +2,13 @@
 
     python benchmarks/curves.py runs/x/metrics.jsonl [--rows 12]
 
-Each row averages the logged rows since the previous one (every logged row is one rollout's
-rates), so short noisy windows do not decide a row. Columns: locomotion failure rate, the
-same-era prey win rate (falls excluded), both roles' planar speeds, the curriculum's level cap
-and difficulty, the share of decided episodes that ended in the safe zone, and for vision runs
-the prey estimator's visibility accuracy.
+Each row pools the logged rows since the previous one. The two rates are over the pooled
+episodes (falls over all ended episodes; the same-era prey win rate over the decided ones,
+falls excluded), so a logged row that holds a burst of lanes timing out together weighs by its
+episodes, not as one rate among many; the other columns average the rows. Columns: those two
+rates, both roles' planar speeds, the curriculum's level cap and difficulty, the share of
+decided episodes that ended in the safe zone, and for vision runs the prey estimator's
+visibility accuracy.
 """
 
 from __future__ import annotations
@@ -28,28 +30,63 @@ COLUMNS = (
 )
 
 
+FALLS = ("pred_fell", "prey_fell")
+DECIDED = ("caught", "safe_zone", "timeout")
+PREY_WINS = ("safe_zone", "timeout")
+
+
+def _pooled(rows, key):
+    """A headline rate over the episodes of all `rows` (None where they hold none)."""
+    total = lambda names: sum(r.get(f"episodes/{n}", 0.0) for r in rows for n in names)  # noqa: E731
+    if key == "locomotion_failure_rate":
+        num, den = total(FALLS), total(FALLS + DECIDED)
+    else:
+        num, den = total(PREY_WINS), total(DECIDED)
+    return num / den if den else None
+
+
 def _mean(rows, key):
     vals = [r[key] for r in rows if key in r and r[key] is not None and not math.isnan(r[key])]
     return sum(vals) / len(vals) if vals else None
 
 
+def trainer_seconds(rows: list[dict]) -> list[float]:
+    """Seconds the trainer ran up to each row, from each row's window (its env-steps since the
+    row before over its env-steps/s). Unlike the rows' clock times this leaves out the gaps
+    between chained chunks of one run (other processes, other machines); a chunk's compile
+    counts, in its first window."""
+    total, prev, out = 0.0, 0, []
+    for r in rows:
+        rate = r.get("env_steps_per_s") or 0.0
+        if rate > 0:
+            total += max(r["env_steps"] - prev, 0) / rate
+        prev = r["env_steps"]
+        out.append(total)
+    return out
+
+
 def table(rows: list[dict], count: int = 12) -> str:
+    seconds = trainer_seconds(rows)
     for r in rows:
         decided = sum(r.get(f"episodes/{k}", 0.0) for k in ("caught", "safe_zone", "timeout"))
         r["safe_zone_share"] = r.get("episodes/safe_zone", 0.0) / decided if decided else float("nan")
     cols = [c for c in COLUMNS if any(c[1] in r for r in rows)]
     step = max(1, math.ceil(len(rows) / count))
-    t0 = rows[0]["time"]
-    out = ["| iteration | env-steps | wall s | " + " | ".join(c[0] for c in cols) + " |",
+    out = ["| iteration | env-steps | trainer s | " + " | ".join(c[0] for c in cols) + " |",
            "|---:|---:|---:|" + "---:|" * len(cols)]
     for end in list(range(step, len(rows), step)) + [len(rows)]:
         window = rows[max(0, end - step):end]
         last = window[-1]
         cells = []
         for _, key, fmt in cols:
-            v = last[key] if key.startswith("curriculum/") else _mean(window, key)
+            if key.startswith("curriculum/"):
+                v = last[key]
+            elif key in ("locomotion_failure_rate", "prey_win_rate"):
+                v = _pooled(window, key)
+            else:
+                v = _mean(window, key)
             cells.append("–" if v is None else fmt.format(v))
-        out.append(f"| {last['iteration']} | {last['env_steps'] / 1e6:.1f}M | {last['time'] - t0:.0f} | "
+        out.append(f"| {last['iteration']} | {last['env_steps'] / 1e6:.1f}M | {seconds[end - 1]:.0f} | "
                    + " | ".join(cells) + " |")
     return "\n".join(out)
 

@@ -64,6 +64,12 @@ def from_bytes(target: Any, data: bytes) -> tuple[Any, dict[str, Any]]:
     return _shaped_like(target, raw.get("state"), "the expected state"), json.loads(raw["metadata"])
 
 
+def metadata_of(path: str | os.PathLike) -> dict[str, Any]:
+    """A checkpoint file's metadata (its config, iteration, ...) without a target to shape its
+    state by: what a reader needs to build that target."""
+    return json.loads(_restore(pathlib.Path(path).read_bytes())["metadata"])
+
+
 def policy_params_from_blob(template: Any, data: bytes) -> Any:
     """The acting part ({actor, actor_normalizer}) of a learner checkpoint's bytes, shaped like
     `template` (a role's `sim.networks.policy_params`). Raises CheckpointError on any mismatch."""

@@ -7,8 +7,8 @@ proof that the maths learns and the baseline every service-pipeline figure is co
 
 One iteration = a `horizon`-step rollout of `num_envs` envs, then one PPO update per role, all
 inside one jitted function. Progress is a live line on stderr; metrics are appended to
-`<run_dir>/metrics.jsonl`; checkpoints go to `<run_dir>/checkpoints/iter-NNNNNNNN.ckpt` (both
-roles in one file) every `checkpoint_every` iterations, at the end, and on SIGINT / SIGTERM.
+`<run_dir>/metrics.jsonl`; checkpoints go to `<run_dir>/checkpoints/iter-NNNNNNNN.<role>.ckpt` (one
+file per role) every `checkpoint_every` iterations, at the end, and on SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ class TrainSection:
     checkpoint_every: int = 50
     run_dir: str = "runs/fused"
     log_every: int = 1
-    """Iterations between metric lines (each one syncs the device)."""
+    """Iterations between metric lines (each one syncs the device). A line sums the episode
+    counts of every rollout since the last one and averages the other scalars over them."""
 
 
 
@@ -94,6 +95,32 @@ def episode_stats(traj, num_levels: int = 1) -> dict[str, jax.Array]:
     return stats
 
 
+def _is_count(key: str) -> bool:
+    return key.startswith(("episodes/", "cap/episodes/")) or key == "cap/steps"
+
+
+def _is_cap_mean(key: str) -> bool:
+    """A per-step mean over the `cap/steps` of one rollout (the curriculum's speed reward)."""
+    return key.startswith("cap/reward/")
+
+
+def window_sum(total: dict[str, jax.Array] | None, metrics: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """Adds one iteration's metrics to the log window's running sums (device side): counts
+    add, cap means add weighted by their rollout's cap steps, every other scalar adds for its
+    mean. So a logged line and the curriculum see every rollout since the last line, not only
+    the last one (which may or may not hold the burst of lanes that time out together)."""
+    weighted = {k: v * metrics["cap/steps"] if _is_cap_mean(k) else v for k, v in metrics.items()}
+    return weighted if total is None else {k: total[k] + weighted[k] for k in weighted}
+
+
+def window_mean(total: dict[str, float], iterations: int) -> dict[str, float]:
+    """The log window's sums -> counts over the window, cap means over its cap steps, and every
+    other scalar's mean over its iterations (host side, after device_get)."""
+    cap_steps = max(total.get("cap/steps", 0.0), 1.0)
+    return {k: v if _is_count(k) else v / cap_steps if _is_cap_mean(k) else v / iterations
+            for k, v in total.items()}
+
+
 def summarize(stats: dict[str, float]) -> dict[str, float]:
     """Adds the headline rates: falls over all ended episodes; prey wins over non-fall ones."""
     counts = {o.name.lower(): stats[f"episodes/{o.name.lower()}"] for o in Outcome if o != Outcome.NONE}
@@ -118,6 +145,7 @@ class FusedTrainer:
         self.run_dir = pathlib.Path(t.run_dir)
         self.checkpoint_dir = self.run_dir / "checkpoints"
         self.iteration_fn = jax.jit(self._iteration)
+        self.window_sum_fn = jax.jit(window_sum)
         self.env_steps_per_iteration = t.num_envs * t.horizon
         self.curriculum = Curriculum(cfg.curriculum, self.env.terrain.num_levels, self.env.initial_level)
 
@@ -219,17 +247,19 @@ class FusedTrainer:
         progress_bar = _Progress(t.iterations, start_iteration, enabled=progress)
         try:
             iteration = start_iteration
-            window_start, window_steps = time.perf_counter(), 0
+            window_start, window_steps, window_iterations, window = time.perf_counter(), 0, 0, None
             while iteration < t.iterations and stop["signal"] is None:
                 learners, estimator_opt, env_state, metrics = self.iteration_fn(
                     learners, estimator_opt, env_state, jax.random.fold_in(key, iteration))
+                window = window_sum(None, metrics) if window is None else self.window_sum_fn(window, metrics)
                 iteration += 1
+                window_iterations += 1
                 env_steps += self.env_steps_per_iteration
                 window_steps += self.env_steps_per_iteration
                 if iteration % t.log_every == 0 or iteration == t.iterations:
-                    metrics = jax.device_get(metrics)
+                    totals = {k: float(np.asarray(v)) for k, v in jax.device_get(window).items()}
                     elapsed = time.perf_counter() - window_start
-                    last = summarize({k: float(np.asarray(v)) for k, v in metrics.items()})
+                    last = summarize(window_mean(totals, window_iterations))
                     if self.curriculum.observe(last):
                         env_state = self.env.set_level_cap(env_state, self.curriculum.level)
                     last.update(
@@ -243,7 +273,7 @@ class FusedTrainer:
                     with open(self.run_dir / "metrics.jsonl", "a") as f:
                         f.write(json.dumps(last, allow_nan=True) + "\n")
                     progress_bar.update(iteration, last)
-                    window_start, window_steps = time.perf_counter(), 0
+                    window_start, window_steps, window_iterations, window = time.perf_counter(), 0, 0, None
                 if iteration % t.checkpoint_every == 0:
                     self.save(learners, iteration, env_steps)
             self.save(learners, iteration, env_steps)

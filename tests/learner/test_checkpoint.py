@@ -23,6 +23,7 @@ def test_round_trip_is_exact(tmp_path, learner):
     target = ppo.init_learner(networks, ppo.PPOConfig(), jax.random.PRNGKey(99))
     restored, metadata, digest2 = checkpoint.load(path, target)
     assert digest == digest2 and metadata == {"iteration": 3, "role": "prey"}
+    assert checkpoint.metadata_of(path) == metadata  # readable before a target exists
     for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(restored)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -69,6 +70,9 @@ def test_not_a_checkpoint(tmp_path, learner):
     checkpoint.save(path, {"x": np.zeros(2)}, {})
     with pytest.raises(checkpoint.CheckpointError):
         checkpoint.load(path, state)
+    path.write_bytes(b"not msgpack at all")
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.metadata_of(path)
 
 
 def test_policy_params_come_out_of_a_blob_exactly_and_a_wrong_blob_is_refused(learner):

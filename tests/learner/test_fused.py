@@ -14,13 +14,14 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     run_dir = tmp_path / "run"
     cfg = load_toml(fused.FusedConfig, None, {
         "train.num_envs": 4, "train.horizon": 8, "train.iterations": 2,
-        "train.checkpoint_every": 1, "train.run_dir": str(run_dir),
+        "train.checkpoint_every": 1, "train.run_dir": str(run_dir), "train.log_every": 2,
     })
     trainer = fused.FusedTrainer(cfg)
     result = trainer.train(progress=False)
     assert result["iteration"] == 2 and result["env_steps"] == 2 * 4 * 8
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [1, 2]
+    assert [r["iteration"] for r in rows] == [2]  # one line for the two-iteration window
+    assert rows[0]["cap/steps"] == 2 * 4 * 8  # every step of both rollouts is at the level cap here
     for key in ("locomotion_failure_rate", "prey_win_rate", "planar_speed/predator", "planar_speed/prey",
                 "env_steps_per_s", "predator/loss/value", "prey/ppo/approx_kl"):
         assert key in rows[-1]
@@ -41,7 +42,28 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     result = trainer3.train(resume=True, progress=False)
     assert result["iteration"] == 3 and result["env_steps"] == 3 * 4 * 8
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert [r["iteration"] for r in rows] == [2, 3]
+    assert rows[1]["cap/steps"] == 4 * 8
+
+
+def test_a_log_line_sums_counts_and_averages_the_rest_over_its_window():
+    import jax.numpy as jnp
+
+    def iteration(fell, timeout, cap_steps, shaping, loss):
+        return {"episodes/pred_fell": jnp.float32(fell), "episodes/timeout": jnp.float32(timeout),
+                "episodes/prey_fell": jnp.float32(0), "episodes/caught": jnp.float32(0),
+                "episodes/safe_zone": jnp.float32(0),
+                "cap/episodes/timeout": jnp.float32(timeout), "cap/steps": jnp.float32(cap_steps),
+                "cap/reward/prey/shaping": jnp.float32(shaping), "prey/loss/value": jnp.float32(loss)}
+
+    total = fused.window_sum(None, iteration(3, 0, 100, 0.2, 1.0))
+    total = fused.window_sum(total, iteration(1, 60, 300, 0.6, 3.0))
+    row = fused.summarize(fused.window_mean({k: float(v) for k, v in total.items()}, 2))
+    assert row["episodes/pred_fell"] == 4 and row["episodes/timeout"] == 60 and row["episodes"] == 64
+    assert row["cap/episodes/timeout"] == 60 and row["cap/steps"] == 400
+    assert row["locomotion_failure_rate"] == 4 / 64  # not the mean of the rollouts' 1.0 and 1/61
+    assert abs(row["cap/reward/prey/shaping"] - (0.2 * 100 + 0.6 * 300) / 400) < 1e-6
+    assert abs(row["prey/loss/value"] - 2.0) < 1e-6
 
 
 def test_config_errors_are_clear(tmp_path):
@@ -58,6 +80,25 @@ def test_config_errors_are_clear(tmp_path):
         load_toml(fused.FusedConfig, None, {"env.obs": "full_vision", "train.num_envs": 6})
     with pytest.raises(ConfigError, match="train_fraction"):
         load_toml(fused.FusedConfig, None, {"env.obs": "full_vision", "estimator.train_fraction": 2.0})
+
+
+def test_fixed_length_tuples_load_and_round_trip(tmp_path):
+    """A pair such as [env.constrained] entrance_width_m keeps its values, from a profile and
+    through a checkpoint's config mapping (to_mapping -> JSON -> from_mapping)."""
+    from services.common.config import from_mapping, to_mapping
+
+    profile = tmp_path / "pair.toml"
+    profile.write_text("[env]\nterrain = 'constrained'\n[env.constrained]\nentrance_width_m = [1.5, 0.9]\n")
+    cfg = load_toml(fused.FusedConfig, profile)
+    assert cfg.env.constrained.entrance_width_m == (1.5, 0.9)
+    again = from_mapping(fused.FusedConfig, json.loads(json.dumps(to_mapping(cfg))))
+    assert again == cfg
+    profile.write_text("[env.constrained]\nentrance_width_m = [1.5]\n")
+    with pytest.raises(ConfigError, match="entrance_width_m: expected 2 items"):
+        load_toml(fused.FusedConfig, profile)
+    profile.write_text("[env.constrained]\nentrance_width_m = [1.5, 'wide']\n")
+    with pytest.raises(ConfigError, match=r"entrance_width_m\[1\]: expected a number"):
+        load_toml(fused.FusedConfig, profile)
 
 
 def test_cli_rejects_a_missing_config_without_a_traceback(tmp_path):

@@ -1,0 +1,115 @@
+"""How a fused run's latest checkpoint pair plays: one whole episode per lane from a fresh reset.
+
+    python3 benchmarks/checkpoint_outcomes.py runs/fused_gpu_full_vision --num-envs 64 --rounds 4
+
+The trainer's logged failure rate is over the episodes that ended in one logged rollout. Right
+after a (re)start no lane can have timed out yet (an episode is 1000 steps, a rollout 32), so
+those rollouts count only the short episodes, mostly falls, and the rate reads high; later the
+lanes that timed out together end together, and one logged rollout may or may not hold that
+burst. Here every lane plays exactly one episode to its end, so the rates are over whole
+episodes. Actions are sampled as in training (--deterministic for the mean action), the terrain
+is the checkpoint's curriculum level cap (or --level), the config is the checkpoint's own.
+Prints the outcome counts and rates with their binomial standard errors; --json keeps them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def rate(hits: int, total: int) -> dict:
+    p = hits / total if total else float("nan")
+    return {"rate": p, "stderr": math.sqrt(p * (1 - p) / total) if total else float("nan"), "n": total}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir")
+    parser.add_argument("--num-envs", type=int, default=64, help="lanes per round")
+    parser.add_argument("--rounds", type=int, default=1, help="fresh resets, one episode per lane each")
+    parser.add_argument("--level", type=int, default=None, help="terrain level cap (default: the checkpoint's)")
+    parser.add_argument("--deterministic", action="store_true", help="the policies' mean actions")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    if args.num_envs < 1 or args.rounds < 1:
+        parser.error("--num-envs and --rounds must be at least 1")
+
+    import jax
+    import numpy as np
+
+    from services.common import checkpoint
+    from services.common import config as config_lib
+    from services.learner.fused import FusedConfig, FusedTrainer
+    from sim.networks import policy_params
+    from sim.outcome import Outcome
+    from sim.rollout import make_match_runner
+    from sim.scene import ROLES
+
+    run_dir = pathlib.Path(args.run_dir)
+    last = checkpoint.latest(run_dir / "checkpoints", "iter-*.prey.ckpt")
+    if last is None:
+        raise SystemExit(f"no checkpoint pair in {run_dir / 'checkpoints'}")
+    metadata = checkpoint.metadata_of(last)
+    mapping = metadata["config"]
+    mapping["train"] = dict(mapping["train"], num_envs=args.num_envs, run_dir=str(run_dir))
+    # Estimator training settings only matter to the trainer; a small lane count must not trip them.
+    mapping["estimator"] = dict(mapping.get("estimator", {}), train_fraction=1.0)
+    cfg = config_lib.from_mapping(FusedConfig, mapping)
+    trainer = FusedTrainer(cfg)
+    learners, metadata = trainer.restore(jax.random.PRNGKey(0))
+    level = args.level if args.level is not None else int(metadata.get("curriculum", {}).get("level", 0))
+    level = min(max(level, 0), trainer.env.terrain.num_levels - 1)
+    # The match runner plays `groups` param sets side by side (leading axis); here one pair.
+    params = {role: jax.tree_util.tree_map(lambda x: x[None], policy_params(learners[role].params)) for role in ROLES}
+    run = jax.jit(make_match_runner(trainer.env, trainer.networks, groups=1, deterministic=args.deterministic))
+
+    counts = {o.name.lower(): 0 for o in Outcome if o != Outcome.NONE}
+    unfinished, lengths = 0, []
+    key = jax.random.PRNGKey(args.seed)
+    start = time.perf_counter()
+    for r in range(args.rounds):
+        key, k_reset, k_run = jax.random.split(key, 3)
+        state = trainer.env.reset(k_reset, level_cap=level)
+        _, res = run(params, state, k_run)
+        res = jax.device_get(res)
+        finished = np.asarray(res.finished)
+        unfinished += int((~finished).sum())
+        for o in Outcome:
+            if o != Outcome.NONE:
+                counts[o.name.lower()] += int(((np.asarray(res.outcome) == o) & finished).sum())
+        lengths.extend(np.asarray(res.length)[finished].tolist())
+        print(f"round {r + 1}/{args.rounds}: {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
+
+    episodes = sum(counts.values())
+    falls = counts["pred_fell"] + counts["prey_fell"]
+    decided = counts["caught"] + counts["safe_zone"] + counts["timeout"]
+    result = {
+        "checkpoint": last.name, "iteration": metadata["iteration"], "obs": cfg.env.obs, "terrain": cfg.env.terrain,
+        "level_cap": level, "deterministic": args.deterministic, "episodes": episodes, "unfinished": unfinished,
+        "counts": counts, "mean_length_steps": float(np.mean(lengths)) if lengths else float("nan"),
+        "locomotion_failure": rate(falls, episodes),
+        "prey_win": rate(counts["safe_zone"] + counts["timeout"], decided),
+        "seconds": time.perf_counter() - start,
+    }
+    print(f"{last.name}: {cfg.env.obs} on {cfg.env.terrain} level cap {level}, {episodes} episodes "
+          f"({unfinished} unfinished), mean length {result['mean_length_steps']:.0f} steps")
+    print("  outcomes: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    for name in ("locomotion_failure", "prey_win"):
+        r = result[name]
+        print(f"  {name}: {r['rate']:.3f} ± {r['stderr']:.3f} (of {r['n']})")
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -63,11 +63,16 @@ def main(argv=None):
     mapping["train"] = dict(mapping["train"], num_envs=args.num_envs, run_dir=str(run_dir))
     # Estimator training settings only matter to the trainer; a small lane count must not trip them.
     mapping["estimator"] = dict(mapping.get("estimator", {}), train_fraction=1.0)
-    cfg = config_lib.from_mapping(FusedConfig, mapping)
-    trainer = FusedTrainer(cfg)
-    learners, metadata = trainer.restore(jax.random.PRNGKey(0))
+    try:
+        cfg = config_lib.from_mapping(FusedConfig, mapping)
+        trainer = FusedTrainer(cfg)
+        learners, metadata = trainer.restore(jax.random.PRNGKey(0))
+    except (config_lib.ConfigError, checkpoint.CheckpointError) as err:
+        raise SystemExit(f"{last}: {err}") from None
+    levels = trainer.env.terrain.num_levels
+    if args.level is not None and not 0 <= args.level < levels:
+        parser.error(f"--level {args.level}: this terrain has levels 0 .. {levels - 1}")
     level = args.level if args.level is not None else int(metadata.get("curriculum", {}).get("level", 0))
-    level = min(max(level, 0), trainer.env.terrain.num_levels - 1)
     # The match runner plays `groups` param sets side by side (leading axis); here one pair.
     params = {role: jax.tree_util.tree_map(lambda x: x[None], policy_params(learners[role].params)) for role in ROLES}
     run = jax.jit(make_match_runner(trainer.env, trainer.networks, groups=1, deterministic=args.deterministic))

@@ -61,7 +61,8 @@ def main(argv=None):
     metadata = checkpoint.metadata_of(last)
     mapping = metadata["config"]
     mapping["train"] = dict(mapping["train"], num_envs=args.num_envs, run_dir=str(run_dir))
-    # Estimator training settings only matter to the trainer; a small lane count must not trip them.
+    # Nothing trains here: the profile's estimator train_fraction (0.25 on the GPU) would ask for
+    # lanes in multiples of 16; at 1.0 only multiples of the estimator's minibatches (4).
     mapping["estimator"] = dict(mapping.get("estimator", {}), train_fraction=1.0)
     try:
         cfg = config_lib.from_mapping(FusedConfig, mapping)

@@ -50,7 +50,7 @@ def main(argv=None):
     from services.common import config as config_lib
     from services.learner.fused import FusedConfig, FusedTrainer
     from sim.networks import policy_params
-    from sim.outcome import Outcome
+    from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
     from sim.rollout import make_match_runner
     from sim.scene import ROLES
 
@@ -95,15 +95,14 @@ def main(argv=None):
         lengths.extend(np.asarray(res.length)[finished].tolist())
         print(f"round {r + 1}/{args.rounds}: {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
 
-    episodes = sum(counts.values())
-    falls = counts["pred_fell"] + counts["prey_fell"]
-    decided = counts["caught"] + counts["safe_zone"] + counts["timeout"]
+    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
+    episodes, decided = sum(counts.values()), count(DECIDED)
     result = {
         "checkpoint": last.name, "iteration": metadata["iteration"], "obs": cfg.env.obs, "terrain": cfg.env.terrain,
         "level_cap": level, "deterministic": args.deterministic, "episodes": episodes, "unfinished": unfinished,
         "counts": counts, "mean_length_steps": float(np.mean(lengths)) if lengths else float("nan"),
-        "locomotion_failure": rate(falls, episodes),
-        "prey_win": rate(counts["safe_zone"] + counts["timeout"], decided),
+        "locomotion_failure": rate(count(FALLS), episodes),
+        "prey_win": rate(count(PREY_WINS), decided),
         "seconds": time.perf_counter() - start,
     }
     print(f"{last.name}: {cfg.env.obs} on {cfg.env.terrain} level cap {level}, {episodes} episodes "

@@ -16,6 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+from sim.outcome import DECIDED, FALLS, PREY_WINS  # noqa: E402
 
 
 COLUMNS = (
@@ -30,18 +36,16 @@ COLUMNS = (
 )
 
 
-FALLS = ("pred_fell", "prey_fell")
-DECIDED = ("caught", "safe_zone", "timeout")
-PREY_WINS = ("safe_zone", "timeout")
+def _count(rows, outcomes):
+    return sum(r.get(f"episodes/{o.name.lower()}", 0.0) for r in rows for o in outcomes)
 
 
 def _pooled(rows, key):
     """A headline rate over the episodes of all `rows` (None where they hold none)."""
-    total = lambda names: sum(r.get(f"episodes/{n}", 0.0) for r in rows for n in names)  # noqa: E731
     if key == "locomotion_failure_rate":
-        num, den = total(FALLS), total(FALLS + DECIDED)
+        num, den = _count(rows, FALLS), _count(rows, FALLS + DECIDED)
     else:
-        num, den = total(PREY_WINS), total(DECIDED)
+        num, den = _count(rows, PREY_WINS), _count(rows, DECIDED)
     return num / den if den else None
 
 
@@ -68,7 +72,7 @@ def trainer_seconds(rows: list[dict]) -> list[float]:
 def table(rows: list[dict], count: int = 12) -> str:
     seconds = trainer_seconds(rows)
     for r in rows:
-        decided = sum(r.get(f"episodes/{k}", 0.0) for k in ("caught", "safe_zone", "timeout"))
+        decided = _count([r], DECIDED)
         r["safe_zone_share"] = r.get("episodes/safe_zone", 0.0) / decided if decided else float("nan")
     cols = [c for c in COLUMNS if any(c[1] in r for r in rows)]
     step = max(1, math.ceil(len(rows) / count))

@@ -20,6 +20,7 @@ TERMINATED = (Outcome.CAUGHT, Outcome.SAFE_ZONE, Outcome.PRED_FELL, Outcome.PREY
 TRUNCATED = (Outcome.TIMEOUT,)
 PREY_WINS = (Outcome.SAFE_ZONE, Outcome.TIMEOUT)
 FALLS = (Outcome.PRED_FELL, Outcome.PREY_FELL)
+DECIDED = (Outcome.CAUGHT, Outcome.SAFE_ZONE, Outcome.TIMEOUT)  # what win rates count: all but falls
 # When several happen on one step the first in this order is the outcome: the game's events
 # outrank falls, and a capture on the last step is a capture, not a timeout.
 PRIORITY = (Outcome.CAUGHT, Outcome.SAFE_ZONE, Outcome.PRED_FELL, Outcome.PREY_FELL, Outcome.TIMEOUT)

@@ -32,7 +32,7 @@ from sim import observations
 from sim.curriculum import Curriculum
 from sim.terrain.config import CurriculumConfig
 from sim.networks import networks_for, policy_params
-from sim.outcome import Outcome
+from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
 from sim.rollout import make_rollout, terrain_stats
 from sim.scene import ROLES
 
@@ -123,14 +123,12 @@ def window_mean(total: dict[str, float], iterations: int) -> dict[str, float]:
 
 def summarize(stats: dict[str, float]) -> dict[str, float]:
     """Adds the headline rates: falls over all ended episodes; prey wins over non-fall ones."""
-    counts = {o.name.lower(): stats[f"episodes/{o.name.lower()}"] for o in Outcome if o != Outcome.NONE}
-    episodes = sum(counts.values())
-    falls = counts["pred_fell"] + counts["prey_fell"]
-    decided = counts["caught"] + counts["safe_zone"] + counts["timeout"]
+    count = lambda outcomes: sum(stats[f"episodes/{o.name.lower()}"] for o in outcomes)  # noqa: E731
+    episodes, falls, decided = count(FALLS + DECIDED), count(FALLS), count(DECIDED)
     out = dict(stats)
     out["episodes"] = episodes
     out["locomotion_failure_rate"] = falls / episodes if episodes else float("nan")
-    out["prey_win_rate"] = (counts["safe_zone"] + counts["timeout"]) / decided if decided else float("nan")
+    out["prey_win_rate"] = count(PREY_WINS) / decided if decided else float("nan")
     return out
 
 

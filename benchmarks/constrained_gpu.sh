@@ -13,6 +13,17 @@
 #      seeded from SEED_DIR when absent there; each comes back as OUT/<obs>.tar.partN:
 #      `cat OUT/full_vision.tar.part* | tar -xf - -C DEST` gives its metrics, latest checkpoint
 #      pair, log and, when ≤ 8 MiB, its JAX cache)
+#   [WAIT_S=20] bash benchmarks/constrained_gpu.sh train-bg NAME SECONDS [SEED_DIR]
+#     (NAME: partial_vision, full_vision, partial_vision_stdcap, ...: a train chunk of
+#      deploy/profiles/fused_gpu_<NAME>.toml in runs/gpu_<NAME>, started in its own process session
+#      so that it outlives the device call and keeps training while the machine stays warm, which
+#      saves each chained call the trainer's restart and its first, short-episode-only iterations;
+#      seeded from SEED_DIR when runs/gpu_<NAME> is absent; returns after its first metrics line or
+#      WAIT_S seconds, whichever comes first)
+#   bash benchmarks/constrained_gpu.sh collect NAME OUT WAIT_S [stop]
+#     (waits WAIT_S seconds or until the chunk ends, then returns the run like vision-pair does,
+#      OUT/<NAME>.tar.partN; with `stop` it first ends the chunk with SIGINT, so that the trainer
+#      writes its last checkpoint pair)
 # A training chunk stops itself with SIGINT after SECONDS (the trainer then checkpoints), and
 # copies the metrics and only the latest checkpoint pair to OUT/run (what $OUT can bring back).
 set -uo pipefail
@@ -81,4 +92,36 @@ case $phase in
     done
     wait
     tail -n 3 "$out"/*.log ;;
+  train-bg)
+    obs=$2 seconds=$3 seed=${4:-} run=runs/gpu_$2
+    if [[ ! -f $run/metrics.jsonl && -n $seed ]]; then
+      mkdir -p "$run" && cp -r "$seed"/. "$run"/ && chmod -R u+w "$run"
+    fi
+    rm -rf "/tmp/bg_$obs" && mkdir -p runs
+    # setsid: a process in its own session is not ended when the device call returns.
+    PROFILE=deploy/profiles/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
+      setsid bash "$0" train "/tmp/bg_$obs" "$seconds" "$run" > "runs/bg_$obs.log" 2>&1 < /dev/null &
+    lines0=$(wc -l 2>/dev/null < "$run/metrics.jsonl" || echo 0)
+    for _ in $(seq "${WAIT_S:-20}"); do  # until its first metrics line: then it runs, compiled
+      sleep 1
+      if (( $(wc -l 2>/dev/null < "$run/metrics.jsonl" || echo 0) > lines0 )); then break; fi
+      if ! pgrep -f "^python3 -m services.cli train-fused .*--run-dir runs/gpu_$obs( |\$)" > /dev/null; then
+        sleep 2; echo "chunk ended early"; break
+      fi
+    done
+    tail -n 5 "runs/bg_$obs.log" ;;
+  collect)
+    obs=$2 out=$3 wait_s=$4
+    trainer() { pgrep -f "^python3 -m services.cli train-fused .*--run-dir runs/gpu_$obs( |\$)"; }
+    if [[ ${5:-} == stop ]]; then
+      pkill -INT -f "^python3 -m services.cli train-fused .*--run-dir runs/gpu_$obs( |\$)" || true  # it checkpoints, then exits
+    fi
+    for _ in $(seq "$wait_s"); do trainer > /dev/null || break; sleep 1; done
+    rm -rf "/tmp/collect_$obs" && mkdir -p "/tmp/collect_$obs/checkpoints"
+    cp "runs/gpu_$obs/metrics.jsonl" "runs/bg_$obs.log" "/tmp/collect_$obs/"
+    last=$(ls "runs/gpu_$obs"/checkpoints/iter-*.prey.ckpt | sort | tail -1)
+    cp "${last/.prey./.predator.}" "${last/.prey./.predator.}.sha256" "$last" "$last.sha256" "/tmp/collect_$obs/checkpoints/"
+    tar -cf - -C "/tmp/collect_$obs" . | split -b 15M -d - "$out/$obs.tar.part"
+    if trainer > /dev/null; then echo "chunk still running"; else echo "chunk ended"; fi
+    tail -n 3 "runs/bg_$obs.log"; tail -c 400 "runs/gpu_$obs/metrics.jsonl" ;;
 esac

@@ -7,8 +7,8 @@ episodes (falls over all ended episodes; the same-era prey win rate over the dec
 falls excluded), so a logged row that holds a burst of lanes timing out together weighs by its
 episodes, not as one rate among many; the other columns average the rows. Columns: those two
 rates, both roles' planar speeds, the curriculum's level cap and difficulty, the share of
-decided episodes that ended in the safe zone, and for vision runs the prey estimator's
-visibility accuracy.
+decided episodes that ended in the safe zone, for vision runs the prey estimator's
+visibility accuracy, and both policies' mean action std (the actions are clipped to [-1, 1]).
 """
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ COLUMNS = (
     ("difficulty", "curriculum/difficulty", "{:.2f}"),
     ("safe-zone share", "safe_zone_share", "{:.3f}"),
     ("visibility acc. (prey)", "prey/estimator/visibility_accuracy", "{:.2f}"),
+    ("action std (predator)", "predator/ppo/action_std", "{:.2f}"),
+    ("action std (prey)", "prey/ppo/action_std", "{:.2f}"),
 )
 
 

@@ -13,6 +13,7 @@ first minibatch of fresh on-policy data has ratio exactly 1.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, NamedTuple
 
 import flax.struct
@@ -38,6 +39,16 @@ class PPOConfig:
     epochs: int = 4
     minibatches: int = 4
     normalize_advantages: bool = True
+    max_action_std: float | None = None
+    """Upper bound on the policy's action std, kept by projecting the learned log-std after every
+    optimiser step (so the policy gradient can still lower it). The env clips actions to [-1, 1],
+    where noise past the clip costs the reward little, and the entropy bonus alone then grows the
+    std without bound: 1.2 -> 8-13 over 680 vision iterations (RESULTS.md, issue 10). None keeps
+    the paper's unbounded std."""
+
+    def __post_init__(self):
+        if self.max_action_std is not None and not self.max_action_std > 0:
+            raise ValueError(f"ppo.max_action_std must be positive (or unset), got {self.max_action_std}")
 
 
 @flax.struct.dataclass
@@ -135,8 +146,18 @@ def update_minibatch(state: LearnerState, batch: Batch, networks: PolicyNetworks
     )
     updates, opt_state = make_optimizer(cfg).update(grads, state.opt_state, trainable)
     trainable = optax.apply_updates(trainable, updates)
+    if cfg.max_action_std is not None:
+        trainable["actor"] = cap_log_std(trainable["actor"], math.log(cfg.max_action_std))
     metrics["ppo/grad_norm"] = optax.tree_utils.tree_norm(grads)
     return state.replace(params={**state.params, **trainable}, opt_state=opt_state), metrics
+
+
+def cap_log_std(actor_params, log_max: float):
+    """The actor's params with its learned log-std projected onto (-inf, log_max]."""
+    return jax.tree_util.tree_map_with_path(
+        lambda path, x: jnp.minimum(x, log_max) if getattr(path[-1], "key", None) == "log_std" else x,
+        actor_params,
+    )
 
 
 def update_epoch(state: LearnerState, batch: Batch, key, networks: PolicyNetworks, cfg: PPOConfig):

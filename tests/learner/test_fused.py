@@ -1,6 +1,7 @@
 """Two fused iterations on CPU with a tiny batch write checkpoints and metrics; resume continues."""
 
 import json
+import pathlib
 import subprocess
 import sys
 
@@ -159,8 +160,8 @@ def test_a_full_vision_iteration_trains_the_estimator_beside_ppo(tmp_path):
     assert float(after["prey"].params["estimator_truth"]) == 1.0
 
 
-@pytest.mark.parametrize("name", ["fused_cpu", "fused_gpu", "fused_gpu_constrained", "fused_gpu_partial_vision",
-                                  "fused_gpu_full_vision"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in (pathlib.Path(__file__).resolve().parents[2] / "deploy"
+                                                         / "profiles").glob("fused_*.toml")))
 def test_every_shipped_fused_profile_loads(name):
     from tests.league_db.conftest import ROOT
 

@@ -91,12 +91,11 @@ class ToyTrajectory:
         self.__dict__.update(kw)
 
 
-def test_ppo_decisively_improves_a_toy_problem():
-    # Contextual bandit: observation o ~ N(0, 1)^2, one-step episodes, reward -(a - target(o))^2
-    # with target(o) = (0.8 o_0, -0.5 o_1). A random policy (std 1.2) earns about -3; PPO must
-    # get within a fraction of that in 60 updates.
+def _toy_bandit_run(cfg, iterations=60):
+    """Contextual bandit: observation o ~ N(0, 1)^2, one-step episodes, reward -(a - target(o))^2
+    with target(o) = (0.8 o_0, -0.5 o_1). -> (first sampled reward, last sampled reward, the
+    deterministic policy's last reward, the last action std)."""
     networks = PolicyNetworks(actor_obs_size=2, critic_obs_size=2, action_size=2)
-    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, epochs=4, minibatches=4)
     state = ppo.init_learner(networks, cfg, jax.random.PRNGKey(0))
     T, B = 1, 256
 
@@ -117,19 +116,58 @@ def test_ppo_decisively_improves_a_toy_problem():
         ones = jnp.ones((T, B))
         state, metrics = ppo.update(state, networks, traj, ones, jnp.zeros((T, B)), k_upd, cfg)
         mean, _ = networks.distribution(policy_params(state.params), obs)
-        return state, reward.mean(), -jnp.sum(jnp.square(mean - target(obs)), -1).mean()
+        return state, reward.mean(), -jnp.sum(jnp.square(mean - target(obs)), -1).mean(), metrics
 
     key = jax.random.PRNGKey(1)
     first_reward = None
-    for i in range(60):
+    for i in range(iterations):
         key, k = jax.random.split(key)
-        state, reward, mean_reward = iteration(state, k)
+        state, reward, mean_reward, metrics = iteration(state, k)
         first_reward = float(reward) if first_reward is None else first_reward
+    return first_reward, float(reward), float(mean_reward), float(metrics["ppo/action_std"])
+
+
+def test_ppo_decisively_improves_a_toy_problem():
+    # A random policy (std 1.2) earns about -3; PPO must get within a fraction of that in 60 updates.
+    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, epochs=4, minibatches=4)
+    first_reward, reward, mean_reward, _ = _toy_bandit_run(cfg)
     # The deterministic policy's error shrinks to a small fraction of where it started
     # (at init the mean is ~0, so its error is E|target|^2 = 0.64 + 0.25 = 0.89).
     assert first_reward < -2.0
-    assert float(mean_reward) > -0.1
-    assert float(reward) > first_reward / 2
+    assert mean_reward > -0.1
+    assert reward > first_reward / 2
+
+
+def test_entropy_bonus_alone_grows_the_std_unless_capped(small):
+    # Zero advantages: only the entropy bonus moves the log-std, always upwards (what happens to
+    # the dims of a policy whose actions the env clips). The cap holds it at max_action_std.
+    networks, _, _ = small
+    batch = _toy_batch(networks, small[2].params, jax.random.PRNGKey(6))
+    batch = batch._replace(advantage=jnp.zeros_like(batch.advantage))
+    stds = {}
+    for cap in (None, 1.4):
+        cfg = ppo.PPOConfig(entropy_coef=1.0, learning_rate=1e-2, max_action_std=cap)
+        state = ppo.init_learner(networks, cfg, jax.random.PRNGKey(0))
+        step = jax.jit(lambda s, b, cfg=cfg: ppo.update_minibatch(s, b, networks, cfg))
+        for _ in range(40):
+            state, metrics = step(state, batch)
+        stds[cap] = np.exp(np.asarray(state.params["actor"]["params"]["log_std"]))
+    assert np.all(stds[None] > 1.6)  # 1.2 * e^(40 * 0.01)
+    np.testing.assert_allclose(stds[1.4], 1.4, rtol=1e-6)
+
+
+def test_a_capped_std_still_shrinks_and_learns():
+    # The cap is a projection, not a clip of the gradient: capped at its initial 1.2, the std
+    # still falls where noise costs reward, and PPO still solves the toy problem.
+    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, max_action_std=1.2)
+    _, _, mean_reward, std = _toy_bandit_run(cfg)
+    assert mean_reward > -0.1
+    assert std < 1.0
+
+
+def test_max_action_std_must_be_positive():
+    with pytest.raises(ValueError, match="max_action_std"):
+        ppo.PPOConfig(max_action_std=0.0)
 
 
 def test_log_prob_of_a_standard_normal():

@@ -7,14 +7,20 @@ through XLA memory fractions, waits until both learners publish their second ver
 done), then measures for `--seconds`: learned agent-steps/s per learner (from their status
 queryables), bytes per agent-step sent by the actors, and the learners' median policy lag. Then
 runs the fused trainer with the same total number of envs for the same time in this process.
+
+`--mps` runs the services under CUDA's Multi-Process Service, so that the card runs their kernels
+side by side instead of time-slicing their contexts; the fused baseline runs after the daemon has
+quit, as a plain process.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -154,6 +160,33 @@ def pipeline(args, tmp, placement=None):
     }
 
 
+@contextlib.contextmanager
+def mps_daemon(tmp):
+    """CUDA's Multi-Process Service for the processes started inside, in private pipe and log
+    folders. The daemon changes no device setting, but it would outlive the device call (it
+    daemonises), so it is always told to quit on the way out, leaving the card as it was found."""
+    control = shutil.which("nvidia-cuda-mps-control")
+    if control is None:
+        raise SystemExit("--mps: nvidia-cuda-mps-control is not on PATH (no NVIDIA driver tools here)")
+    folders = {"CUDA_MPS_PIPE_DIRECTORY": tmp / "mps-pipe", "CUDA_MPS_LOG_DIRECTORY": tmp / "mps-log"}
+    for folder in folders.values():
+        folder.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, **{k: str(v) for k, v in folders.items()})
+    subprocess.run([control, "-d"], env=env, check=True)
+    saved = {k: os.environ.get(k) for k in folders}
+    os.environ.update({k: str(v) for k, v in folders.items()})  # the services inherit them
+    try:
+        yield
+    finally:
+        quit_ = subprocess.run([control], input=b"quit\n", env=env, timeout=60, capture_output=True)
+        print(f"mps daemon quit: rc {quit_.returncode}", file=sys.stderr)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def fused(args, tmp):
     from services.common.config import load_toml
     from services.learner import fused as fused_lib
@@ -187,6 +220,8 @@ def main(argv=None):
                         help="learner.trajectories_per_update (default: --workers, so that one update learns "
                              "from as many envs as one fused iteration)")
     parser.add_argument("--warmup-timeout", type=float, default=900.0)
+    parser.add_argument("--mps", action="store_true",
+                        help="run the services under CUDA MPS (the fused baseline runs without it)")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     if args.trajectories_per_update is None:
@@ -196,7 +231,9 @@ def main(argv=None):
                      f"--trajectories-per-update {args.trajectories_per_update}: every update would wait out the "
                      "pace timeout")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-pipeline-"))
-    result = {"pipeline": pipeline(args, tmp), "fused": fused(args, tmp), "args": vars(args)}
+    with mps_daemon(tmp) if args.mps else contextlib.nullcontext():
+        measured = pipeline(args, tmp)
+    result = {"pipeline": measured, "fused": fused(args, tmp), "args": vars(args)}
     result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"]
     print(json.dumps(result, indent=1))
     if args.json:

@@ -28,6 +28,24 @@
 # copies the metrics and only the latest checkpoint pair to OUT/run (what $OUT can bring back).
 set -uo pipefail
 phase=$1 out=$2
+
+latest_pair() {  # RUN_DIR -> the newest iteration's prey checkpoint (its predator twin beside it)
+  ls "$1"/checkpoints/iter-*.prey.ckpt | sort | tail -1
+}
+copy_pair() {  # PREY_CKPT DEST_DIR: both roles' files and their .sha256
+  cp "${1/.prey./.predator.}" "${1/.prey./.predator.}.sha256" "$1" "$1.sha256" "$2"/
+}
+seed_run() {  # RUN_DIR SEED_DIR: a copy of SEED_DIR unless RUN_DIR already holds a run
+  if [[ ! -f $1/metrics.jsonl && -n $2 ]]; then
+    mkdir -p "$1" && cp -r "$2"/. "$1"/ && chmod -R u+w "$1"
+  fi
+}
+pack() {  # DIR OUT_PREFIX: DIR as tar parts of 15 MiB (the returns' limit is 16 MiB a file)
+  tar -cf - -C "$1" . | split -b 15M -d - "$2.tar.part"
+}
+trainer_of() {  # NAME -> the pid of runs/gpu_NAME's trainer, if it runs ("timeout ..." is not it)
+  pgrep -f "^python3 -m services.cli train-fused .*--run-dir runs/gpu_$1( |\$)"
+}
 case $phase in
   bench)
     python3 benchmarks/sim_throughput.py --batch-sizes ${BENCH_SIZES:-4096 16384} --terrains flat constrained \
@@ -60,10 +78,9 @@ case $phase in
       rm -rf "$out/run/checkpoints"  # an earlier chunk's copies (a warm machine keeps them)
       mkdir -p "$out/run/checkpoints"
       cp "$run/metrics.jsonl" "$out/run/"
-      last=$(ls "$run"/checkpoints/iter-*.prey.ckpt | sort | tail -1)
-      cp "${last/.prey./.predator.}" "${last/.prey./.predator.}.sha256" "$last" "$last.sha256" "$out/run/checkpoints/"
+      copy_pair "$(latest_pair "$run")" "$out/run/checkpoints"
     else
-      last=$(ls "$run"/checkpoints/iter-*.prey.ckpt | sort | tail -1)
+      last=$(latest_pair "$run")
       for f in "$run"/checkpoints/*; do
         case $f in "${last/.prey./.predator.}"*|"$last"*) ;; *) rm -f "$f" ;; esac
       done
@@ -81,22 +98,18 @@ case $phase in
     export XLA_PYTHON_CLIENT_PREALLOCATE=false XLA_PYTHON_CLIENT_MEM_FRACTION=0.47
     for obs in full_vision partial_vision; do
       run=runs/gpu_$obs
-      if [[ ! -f $run/metrics.jsonl && -n ${seed[$obs]} ]]; then
-        mkdir -p "$run" && cp -r "${seed[$obs]}"/. "$run"/ && chmod -R u+w "$run"
-      fi
+      seed_run "$run" "${seed[$obs]}"
       # Both chunks' returns would be too many files: each packs into tar parts (16 MiB a file).
       ( PROFILE=deploy/profiles/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
           bash "$0" train "/tmp/pair_$obs" "$seconds" "$run" > "$out/$obs.log" 2>&1
         cp "$out/$obs.log" "/tmp/pair_$obs/run/train.log"
-        tar -cf - -C "/tmp/pair_$obs/run" . | split -b 15M -d - "$out/$obs.tar.part" ) &
+        pack "/tmp/pair_$obs/run" "$out/$obs" ) &
     done
     wait
     tail -n 3 "$out"/*.log ;;
   train-bg)
-    obs=$2 seconds=$3 seed=${4:-} run=runs/gpu_$2
-    if [[ ! -f $run/metrics.jsonl && -n $seed ]]; then
-      mkdir -p "$run" && cp -r "$seed"/. "$run"/ && chmod -R u+w "$run"
-    fi
+    obs=$2 seconds=$3 run=runs/gpu_$2
+    seed_run "$run" "${4:-}"
     rm -rf "/tmp/bg_$obs" && mkdir -p runs
     # setsid: a process in its own session is not ended when the device call returns.
     PROFILE=deploy/profiles/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
@@ -105,23 +118,21 @@ case $phase in
     for _ in $(seq "${WAIT_S:-20}"); do  # until its first metrics line: then it runs, compiled
       sleep 1
       if (( $(wc -l 2>/dev/null < "$run/metrics.jsonl" || echo 0) > lines0 )); then break; fi
-      if ! pgrep -f "^python3 -m services.cli train-fused .*--run-dir runs/gpu_$obs( |\$)" > /dev/null; then
+      if ! trainer_of "$obs" > /dev/null; then
         sleep 2; echo "chunk ended early"; break
       fi
     done
     tail -n 5 "runs/bg_$obs.log" ;;
   collect)
     obs=$2 out=$3 wait_s=$4
-    trainer() { pgrep -f "^python3 -m services.cli train-fused .*--run-dir runs/gpu_$obs( |\$)"; }
     if [[ ${5:-} == stop ]]; then
-      pkill -INT -f "^python3 -m services.cli train-fused .*--run-dir runs/gpu_$obs( |\$)" || true  # it checkpoints, then exits
+      pid=$(trainer_of "$obs") && kill -INT $pid  # it checkpoints, then exits
     fi
-    for _ in $(seq "$wait_s"); do trainer > /dev/null || break; sleep 1; done
+    for _ in $(seq "$wait_s"); do trainer_of "$obs" > /dev/null || break; sleep 1; done
     rm -rf "/tmp/collect_$obs" && mkdir -p "/tmp/collect_$obs/checkpoints"
     cp "runs/gpu_$obs/metrics.jsonl" "runs/bg_$obs.log" "/tmp/collect_$obs/"
-    last=$(ls "runs/gpu_$obs"/checkpoints/iter-*.prey.ckpt | sort | tail -1)
-    cp "${last/.prey./.predator.}" "${last/.prey./.predator.}.sha256" "$last" "$last.sha256" "/tmp/collect_$obs/checkpoints/"
-    tar -cf - -C "/tmp/collect_$obs" . | split -b 15M -d - "$out/$obs.tar.part"
-    if trainer > /dev/null; then echo "chunk still running"; else echo "chunk ended"; fi
+    copy_pair "$(latest_pair "runs/gpu_$obs")" "/tmp/collect_$obs/checkpoints"
+    pack "/tmp/collect_$obs" "$out/$obs"
+    if trainer_of "$obs" > /dev/null; then echo "chunk still running"; else echo "chunk ended"; fi
     tail -n 3 "runs/bg_$obs.log"; tail -c 400 "runs/gpu_$obs/metrics.jsonl" ;;
 esac

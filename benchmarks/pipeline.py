@@ -168,13 +168,13 @@ def mps_daemon(tmp):
     control = shutil.which("nvidia-cuda-mps-control")
     if control is None:
         raise SystemExit("--mps: nvidia-cuda-mps-control is not on PATH (no NVIDIA driver tools here)")
-    folders = {"CUDA_MPS_PIPE_DIRECTORY": tmp / "mps-pipe", "CUDA_MPS_LOG_DIRECTORY": tmp / "mps-log"}
+    folders = {"CUDA_MPS_PIPE_DIRECTORY": str(tmp / "mps-pipe"), "CUDA_MPS_LOG_DIRECTORY": str(tmp / "mps-log")}
     for folder in folders.values():
-        folder.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, **{k: str(v) for k, v in folders.items()})
+        os.makedirs(folder, exist_ok=True)
+    env = dict(os.environ, **folders)
     subprocess.run([control, "-d"], env=env, check=True)
     saved = {k: os.environ.get(k) for k in folders}
-    os.environ.update({k: str(v) for k, v in folders.items()})  # the services inherit them
+    os.environ.update(folders)  # the services inherit them
     try:
         yield
     finally:

@@ -249,7 +249,7 @@ class FusedTrainer:
             while iteration < t.iterations and stop["signal"] is None:
                 learners, estimator_opt, env_state, metrics = self.iteration_fn(
                     learners, estimator_opt, env_state, jax.random.fold_in(key, iteration))
-                window = window_sum(None, metrics) if window is None else self.window_sum_fn(window, metrics)
+                window = self.window_sum_fn(window, metrics)  # None (a new window) is an empty pytree
                 iteration += 1
                 window_iterations += 1
                 env_steps += self.env_steps_per_iteration

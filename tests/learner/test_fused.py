@@ -1,7 +1,6 @@
 """Two fused iterations on CPU with a tiny batch write checkpoints and metrics; resume continues."""
 
 import json
-import pathlib
 import subprocess
 import sys
 
@@ -9,6 +8,7 @@ import pytest
 
 from services.common.config import ConfigError, load_toml
 from services.learner import fused
+from tests.league_db.conftest import ROOT
 
 
 def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
@@ -160,10 +160,7 @@ def test_a_full_vision_iteration_trains_the_estimator_beside_ppo(tmp_path):
     assert float(after["prey"].params["estimator_truth"]) == 1.0
 
 
-@pytest.mark.parametrize("name", sorted(p.stem for p in (pathlib.Path(__file__).resolve().parents[2] / "deploy"
-                                                         / "profiles").glob("fused_*.toml")))
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "deploy" / "profiles").glob("fused_*.toml")))
 def test_every_shipped_fused_profile_loads(name):
-    from tests.league_db.conftest import ROOT
-
     cfg = load_toml(fused.FusedConfig, ROOT / "deploy" / "profiles" / f"{name}.toml")
     assert cfg.train.num_envs >= 1

@@ -9,12 +9,16 @@ after a warm-up call that compiles.
     python benchmarks/sim_throughput.py --batch-sizes 1024 4096 8192 16384 --json out.json
     python benchmarks/sim_throughput.py --terrains flat constrained    # + ratio to flat per B
     python benchmarks/sim_throughput.py --obs privileged partial_vision full_vision
+    python benchmarks/sim_throughput.py --obs privileged full_vision full_vision:bfloat16 full_vision:lidar_only
 
 A vision row steps the env with its LiDAR (10 x 360 rays per agent) and runs the estimator
 forward for both roles every step (what acting costs beyond the policy MLP); its `vs base`
 column is the ratio to the privileged row at the same B and terrain, and a `lidar` row times
 the LiDAR alone (both agents of every env on a fixed state), in rays/s, and an `estimator` row
 the estimator forward alone per PointNet compute dtype (`--estimator-dtypes`), in agent-steps/s.
+A vision variant may carry a suffix: `:bfloat16` (or `:float32`) sets the estimator's PointNet
+compute dtype (`[env.estimator] point_dtype`) for that row; `:lidar_only` steps the env with its
+LiDAR but skips the estimator forward, which splits a vision row's overhead into the two.
 
 The constrained family runs at difficulty 1 (every slot live: the tallest walls, all clutter);
 its raw baseline steps the same per-env models (the layout written into the terrain geoms).
@@ -103,11 +107,30 @@ def measure_estimator(batch_size: int, repeats: int, point_dtype: str = "float32
     return batch_size * 2 / seconds
 
 
+VARIANT_SUFFIXES = ("float32", "bfloat16", "lidar_only")
+
+
+def parse_variant(label: str) -> tuple[str, str | None]:
+    """'full_vision:bfloat16' -> ('full_vision', 'bfloat16'); a bare obs name has no suffix."""
+    obs, _, suffix = label.partition(":")
+    if suffix and (obs == "privileged" or suffix not in VARIANT_SUFFIXES):
+        raise SystemExit(f"--obs {label!r}: a vision obs takes one of the suffixes {VARIANT_SUFFIXES}, "
+                         "privileged none")
+    return obs, suffix or None
+
+
 def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", obs: str = "privileged",
             raw_rate: float | None = None):
-    from sim.networks import networks_for, policy_params
+    import dataclasses
 
-    env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0)
+    from sim.networks import networks_for, policy_params
+    from sim.vision_config import EstimatorConfig
+
+    label, (obs, suffix) = obs, parse_variant(obs)
+    extra = {}
+    if suffix in ("float32", "bfloat16"):
+        extra["estimator"] = dataclasses.replace(EstimatorConfig(), point_dtype=suffix)
+    env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0, **extra)
     networks = networks_for(env)
     params = policy_params(networks.init(jax.random.PRNGKey(2)))
     state = env.reset(jax.random.PRNGKey(0))
@@ -139,7 +162,7 @@ def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", 
         def policy_step(s, t):
             # A cheap, state-independent gait-like action so the robots move and episodes end.
             a = 0.5 * jnp.sin(0.3 * t + phase)
-            if networks.vision is not None:  # the estimator forward of both roles, every step
+            if networks.vision is not None and suffix != "lidar_only":  # both roles' estimator forward
                 memory = {}
                 for role in ("predator", "prey"):
                     obs_role = {k: v for k, v in s.obs[role].items() if k != "critic"}
@@ -159,7 +182,7 @@ def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", 
     return {
         "batch_size": batch_size,
         "terrain": terrain,
-        "obs": obs,
+        "obs": label,
         "raw_steps_per_s": steps / raw_s,
         "env_steps_per_s": steps / env_s,
         "overhead": env_s / raw_s - 1.0,
@@ -177,6 +200,8 @@ def main(argv=None):
                         help="PointNet compute dtypes for the estimator-alone rows (vision runs only)")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
+    for label in args.obs:
+        parse_variant(label)  # a bad suffix fails before anything compiles
 
     import mujoco
 
@@ -192,7 +217,7 @@ def main(argv=None):
         "horizon": args.horizon,
     }
     print(json.dumps(header), flush=True)
-    print(f"{'terrain':>12} {'obs':>15} {'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} {'overhead':>9} "
+    print(f"{'terrain':>12} {'obs':>24} {'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} {'overhead':>9} "
           f"{'vs flat':>8} {'vs base':>8}", flush=True)
     rows = []
     for b in args.batch_sizes:
@@ -211,19 +236,19 @@ def main(argv=None):
                 rows.append(row)
                 ratio = f"{row['vs_flat']:8.2f}" if row["vs_flat"] else f"{'-':>8}"
                 print(
-                    f"{terrain:>12} {obs:>15} {b:6d} {row['raw_steps_per_s']:15.0f} {row['env_steps_per_s']:12.0f} "
+                    f"{terrain:>12} {obs:>24} {b:6d} {row['raw_steps_per_s']:15.0f} {row['env_steps_per_s']:12.0f} "
                     f"{row['overhead']:9.1%} {ratio} {row['vs_base']:8.2f}",
                     flush=True,
                 )
             if any(o != "privileged" for o in args.obs):
                 rays = measure_lidar(b, args.repeats, terrain)
                 rows.append({"batch_size": b, "terrain": terrain, "lidar_rays_per_s": rays})
-                print(f"{terrain:>12} {'lidar':>15} {b:6d} {rays:15.3g} rays/s", flush=True)
+                print(f"{terrain:>12} {'lidar':>24} {b:6d} {rays:15.3g} rays/s", flush=True)
         if any(o != "privileged" for o in args.obs):
             for dtype in args.estimator_dtypes:
                 rate = measure_estimator(b, args.repeats, dtype)
                 rows.append({"batch_size": b, "estimator_point_dtype": dtype, "estimator_agent_steps_per_s": rate})
-                print(f"{'estimator':>12} {dtype:>15} {b:6d} {rate:15.3g} agent-steps/s", flush=True)
+                print(f"{'estimator':>12} {dtype:>24} {b:6d} {rate:15.3g} agent-steps/s", flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump({"header": header, "rows": rows}, f, indent=1)

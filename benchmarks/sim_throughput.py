@@ -81,16 +81,21 @@ def measure_lidar(batch_size: int, repeats: int, terrain: str = "flat"):
     return batch_size * 2 * env.config.lidar.rays / seconds
 
 
+def point_dtype_override(point_dtype: str) -> dict:
+    """make_env's override for the estimator's PointNet compute dtype ([env.estimator] point_dtype)."""
+    import dataclasses
+
+    from sim.vision_config import EstimatorConfig
+
+    return {"estimator": dataclasses.replace(EstimatorConfig(), point_dtype=point_dtype)}
+
+
 def measure_estimator(batch_size: int, repeats: int, point_dtype: str = "float32"):
     """Agent-steps/s of the estimator forward alone (both roles of every env on a fixed
     full-vision observation): what acting adds beyond the LiDAR and the policy MLP."""
-    import dataclasses
-
     from sim.networks import networks_for, policy_params
-    from sim.vision_config import EstimatorConfig
 
-    env = make_env("flat", obs="full_vision", num_envs=batch_size,
-                   estimator=dataclasses.replace(EstimatorConfig(), point_dtype=point_dtype))
+    env = make_env("flat", obs="full_vision", num_envs=batch_size, **point_dtype_override(point_dtype))
     networks = networks_for(env)
     params = policy_params(networks.init(jax.random.PRNGKey(2)))
     state = env.reset(jax.random.PRNGKey(0))
@@ -121,15 +126,10 @@ def parse_variant(label: str) -> tuple[str, str | None]:
 
 def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", obs: str = "privileged",
             raw_rate: float | None = None):
-    import dataclasses
-
     from sim.networks import networks_for, policy_params
-    from sim.vision_config import EstimatorConfig
 
     label, (obs, suffix) = obs, parse_variant(obs)
-    extra = {}
-    if suffix in ("float32", "bfloat16"):
-        extra["estimator"] = dataclasses.replace(EstimatorConfig(), point_dtype=suffix)
+    extra = point_dtype_override(suffix) if suffix in ("float32", "bfloat16") else {}
     env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0, **extra)
     networks = networks_for(env)
     params = policy_params(networks.init(jax.random.PRNGKey(2)))

@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import unittest.mock
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -171,20 +172,13 @@ def mps_daemon(tmp):
     folders = {"CUDA_MPS_PIPE_DIRECTORY": str(tmp / "mps-pipe"), "CUDA_MPS_LOG_DIRECTORY": str(tmp / "mps-log")}
     for folder in folders.values():
         os.makedirs(folder, exist_ok=True)
-    env = dict(os.environ, **folders)
-    subprocess.run([control, "-d"], env=env, check=True)
-    saved = {k: os.environ.get(k) for k in folders}
-    os.environ.update(folders)  # the services inherit them
-    try:
-        yield
-    finally:
-        quit_ = subprocess.run([control], input=b"quit\n", env=env, timeout=60, capture_output=True)
-        print(f"mps daemon quit: rc {quit_.returncode}", file=sys.stderr)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    with unittest.mock.patch.dict(os.environ, folders):  # the daemon and the services inherit them
+        subprocess.run([control, "-d"], check=True)
+        try:
+            yield
+        finally:
+            quit_ = subprocess.run([control], input=b"quit\n", timeout=60, capture_output=True)
+            print(f"mps daemon quit: rc {quit_.returncode}", file=sys.stderr)
 
 
 def fused(args, tmp):

@@ -15,7 +15,8 @@ A vision row steps the env with its LiDAR (10 x 360 rays per agent) and runs the
 forward for both roles every step (what acting costs beyond the policy MLP); its `vs base`
 column is the ratio to the privileged row at the same B and terrain, and a `lidar` row times
 the LiDAR alone (both agents of every env on a fixed state), in rays/s, and an `estimator` row
-the estimator forward alone per PointNet compute dtype (`--estimator-dtypes`), in agent-steps/s.
+the estimator forward alone per PointNet compute dtype (`--estimator-dtypes`) and input
+(`--estimator-inputs`: the factored range scan or the [B, K, 7] points), in agent-steps/s.
 A vision variant may carry a suffix: `:bfloat16` (or `:float32`) sets the estimator's PointNet
 compute dtype (`[env.estimator] point_dtype`) for that row; `:lidar_only` steps the env with its
 LiDAR but skips the estimator forward, which splits a vision row's overhead into the two.
@@ -90,13 +91,19 @@ def point_dtype_override(point_dtype: str) -> dict:
     return {"estimator": dataclasses.replace(EstimatorConfig(), point_dtype=point_dtype)}
 
 
-def measure_estimator(batch_size: int, repeats: int, point_dtype: str = "float32"):
+def measure_estimator(batch_size: int, repeats: int, point_dtype: str = "float32", points_input: str = "scan"):
     """Agent-steps/s of the estimator forward alone (both roles of every env on a fixed
-    full-vision observation): what acting adds beyond the LiDAR and the policy MLP."""
+    full-vision observation): what acting adds beyond the LiDAR and the policy MLP.
+    points_input "scan" feeds the PointNet the factored range scan (what the env's policy side
+    does), "points" the [B, K, 7] eq. 9 points (the unfactored first layer, for comparison)."""
     from sim.networks import networks_for, policy_params
 
     env = make_env("flat", obs="full_vision", num_envs=batch_size, **point_dtype_override(point_dtype))
     networks = networks_for(env)
+    if points_input == "points":
+        networks.vision.encode = jax.vmap(env.lidar.encode_codes)
+    elif points_input != "scan":
+        raise ValueError(f"points_input must be 'scan' or 'points', not {points_input!r}")
     params = policy_params(networks.init(jax.random.PRNGKey(2)))
     state = env.reset(jax.random.PRNGKey(0))
 
@@ -198,6 +205,9 @@ def main(argv=None):
     parser.add_argument("--obs", nargs="+", default=["privileged"], help="observation variants")
     parser.add_argument("--estimator-dtypes", nargs="*", default=["float32", "bfloat16"],
                         help="PointNet compute dtypes for the estimator-alone rows (vision runs only)")
+    parser.add_argument("--estimator-inputs", nargs="*", default=["scan"], choices=["scan", "points"],
+                        help="the estimator-alone rows' PointNet input: the factored range scan (the env's) "
+                             "and/or the [B, K, 7] points")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
     for label in args.obs:
@@ -246,9 +256,12 @@ def main(argv=None):
                 print(f"{terrain:>12} {'lidar':>24} {b:6d} {rays:15.3g} rays/s", flush=True)
         if any(o != "privileged" for o in args.obs):
             for dtype in args.estimator_dtypes:
-                rate = measure_estimator(b, args.repeats, dtype)
-                rows.append({"batch_size": b, "estimator_point_dtype": dtype, "estimator_agent_steps_per_s": rate})
-                print(f"{'estimator':>12} {dtype:>24} {b:6d} {rate:15.3g} agent-steps/s", flush=True)
+                for points_input in args.estimator_inputs:
+                    rate = measure_estimator(b, args.repeats, dtype, points_input)
+                    rows.append({"batch_size": b, "estimator_point_dtype": dtype, "estimator_input": points_input,
+                                 "estimator_agent_steps_per_s": rate})
+                    print(f"{'estimator':>12} {dtype + ' ' + points_input:>24} {b:6d} {rate:15.3g} agent-steps/s",
+                          flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump({"header": header, "rows": rows}, f, indent=1)

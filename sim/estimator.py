@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from sim.lidar import POINT_WIDTH
+from sim.lidar import POINT_WIDTH, RangeScan
 from sim.observations import PROPRIO_WIDTH
 from sim.vision_config import EstimatorConfig
 
@@ -45,9 +45,22 @@ class PointNet(nn.Module):
     dtype: str = "float32"  # of the per-point layers; the pooled projection is float32
 
     @nn.compact
-    def __call__(self, points):  # [B, K, 7]
-        x = points.astype(self.dtype)
-        for width in self.hidden:
+    def __call__(self, points):  # [B, K, 7] eq. 9 points, or their factored RangeScan
+        first = nn.Dense(self.hidden[0], dtype=self.dtype)
+        if isinstance(points, RangeScan):
+            # The first layer is affine and the points are rho * u_k + v_k per ray k, so
+            # W p + b = rho * (W u_k) + (W v_k + b): two [K, 7] products shared by the batch, then
+            # one multiply-add per point, instead of building [B, K, 7] and a K=7 matmul on it.
+            # Same params, same function (to float rounding); tests/sim/test_estimator.py.
+            rays = points.rays
+            zeros = jnp.zeros(rays.shape[:-1] + (1,), rays.dtype)
+            along = jnp.concatenate([rays[:, :3], jnp.ones_like(zeros), zeros, zeros, zeros], -1)  # u_k
+            fixed = jnp.concatenate([jnp.zeros_like(rays[:, :3]), zeros, rays[:, 3:]], -1)  # v_k
+            slope = first(along) - first(jnp.zeros_like(along))
+            x = nn.elu(points.rho[..., None].astype(self.dtype) * slope + first(fixed))
+        else:
+            x = nn.elu(first(points.astype(self.dtype)))
+        for width in self.hidden[1:]:
             x = nn.elu(nn.Dense(width, dtype=self.dtype)(x))
         x = nn.LayerNorm(dtype=self.dtype)(x)
         return nn.Dense(self.token)(jnp.max(x, axis=-2).astype(jnp.float32))
@@ -113,8 +126,8 @@ class EstimatorBatch(NamedTuple):
 
 def unroll(params, cfg: EstimatorConfig, encode, batch: EstimatorBatch) -> EstimatorOutput:
     """The estimator over the window from the stored memory, zeroing it where an episode
-    starts -> outputs [T, B, ...]. `encode` maps range codes [B, K] to points [B, K, 7]
-    (sim.lidar.Lidar.encode_codes, vmapped)."""
+    starts -> outputs [T, B, ...]. `encode` maps range codes [B, K] to the estimator's point
+    input (sim.lidar.Lidar.scan_codes: the eq. 9 points in factored form)."""
     model = Estimator(cfg)
 
     @jax.checkpoint  # keep one step's activations (3600 points each), not the window's

@@ -21,7 +21,9 @@ nothing reads rho = rho_max. The env keeps each range as one byte (`quantize`: r
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -32,6 +34,22 @@ from sim.vision_config import LidarConfig
 
 _EPS = 1e-9
 POINT_WIDTH = 7
+
+
+class RangeScan(NamedTuple):
+    """An eq. 9 point set in factored form: the points are
+    [rho * direction (3), rho, sin az, cos az, elevation] = rho * [direction, 1, 0, 0, 0] + [0, 0, 0, 0, angles],
+    so only rho varies with the agent. The estimator's first layer is affine, so it can take
+    this form without building the [B, K, 7] points (sim/estimator.py PointNet)."""
+
+    rho: jax.Array  # [..., K] range / rho_max
+    rays: jax.Array  # [K, 6] the fixed (direction, sin az, cos az, elevation) of each ray
+
+    def points(self):
+        """-> the eq. 9 points [..., K, 7]."""
+        rho = self.rho[..., None]
+        shape = self.rho.shape + (3,)
+        return jnp.concatenate([rho * self.rays[:, :3], rho, jnp.broadcast_to(self.rays[:, 3:], shape)], -1)
 
 
 def ray_angles(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -202,6 +220,10 @@ class Lidar:
         """uint8 codes [K] -> [K, 7] eq. 9 points."""
         return self.encode(self.dequantize(codes))
 
+    def scan_codes(self, codes):
+        """uint8 codes [..., K] -> the eq. 9 points in factored form (RangeScan)."""
+        return RangeScan(codes.astype(jnp.float32) * (1.0 / 255.0), jnp.concatenate([self.directions, self._angles], -1))
+
     def encode(self, distance):
         """eq. 9: [K] ranges -> [K, 7] points (hit point / rho_max, rho / rho_max, sin, cos, elev)."""
         rho = distance / self.cfg.range_m
@@ -218,4 +240,4 @@ def scan_world_directions(cfg: LidarConfig, yaw):
     return _to_world(jnp.asarray(ray_directions(cfg)), yaw)
 
 
-__all__ = ["POINT_WIDTH", "BodyGeoms", "Lidar", "LidarConfig", "ray_directions", "visible_geoms"]
+__all__ = ["POINT_WIDTH", "BodyGeoms", "Lidar", "LidarConfig", "RangeScan", "ray_directions", "visible_geoms"]

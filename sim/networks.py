@@ -170,7 +170,7 @@ class VisionSpec:
         self.rays = env.config.lidar.rays
         self.history_len = env.config.observation.history_len
         self.history_slice = slot_offsets(env.actor_slots)["proprio_history"]
-        self.encode = jax.vmap(env.lidar.encode_codes)  # uint8 range codes [B, K] -> points [B, K, 7]
+        self.encode = env.lidar.scan_codes  # uint8 range codes [B, K] -> the eq. 9 points, factored
 
 
 def networks_for(env) -> PolicyNetworks:

@@ -104,3 +104,25 @@ def test_a_bfloat16_pointnet_tracks_the_float32_one_and_bad_dtypes_are_refused()
     assert all(x.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(x))) for x in leaves)
     with pytest.raises(ValueError, match="point_dtype"):
         estimator.EstimatorConfig(point_dtype="float16")
+
+
+def test_the_factored_scan_is_the_eq9_points_and_gives_the_same_estimate(vision_env):
+    # The env's policy side feeds the PointNet the range codes in factored form (RangeScan):
+    # they must be the eq. 9 points, and the factored first layer the same function of them,
+    # for the same params, its gradients included.
+    lidar = vision_env.lidar
+    codes = jax.random.randint(jax.random.PRNGKey(3), (3, SMALL_LIDAR.rays), 0, 256).astype(jnp.uint8)
+    scan = lidar.scan_codes(codes)
+    points = jax.vmap(lidar.encode_codes)(codes)
+    np.testing.assert_allclose(np.asarray(scan.points()), np.asarray(points), atol=1e-6)
+    cfg = estimator.EstimatorConfig()
+    params = estimator.init(cfg, jax.random.PRNGKey(0), SMALL_LIDAR.rays, 10)
+    history = jax.random.normal(jax.random.PRNGKey(2), (3, 10, 33))
+    memory = jax.random.normal(jax.random.PRNGKey(4), (3, cfg.gru))
+    apply = lambda p, x: estimator.Estimator(cfg).apply(p, x, history, memory)  # noqa: E731
+    factored, dense = apply(params, scan), apply(params, points)
+    for a, b in zip(factored, dense):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    g_factored, g_dense = (jax.grad(lambda p, x=x: jnp.sum(apply(p, x).position))(params) for x in (scan, points))
+    for a, b in zip(jax.tree_util.tree_leaves(g_factored), jax.tree_util.tree_leaves(g_dense)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-5)

@@ -176,6 +176,12 @@ def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", 
                     x, memory[role] = networks.actor_input(params, obs_role, s.info["memory"][role])
                     a = a + 1e-6 * jnp.tanh(x[:, -1:])  # keeps the forward live, moves nothing
                 s = s.replace(info={**s.info, "memory": memory})
+            elif networks.vision is not None:
+                # Nothing in the env's step reads the scan, so without a use XLA drops the LiDAR
+                # from the loop (the first lidar_only row, 2026-12-14, read 1.00x privileged).
+                for role in ("predator", "prey"):
+                    scan = s.obs[role]["lidar"].astype(jnp.float32)
+                    a = a + 1e-6 * jnp.tanh(jnp.mean(scan, axis=-1, keepdims=True))
             s = env.step(s, {"predator": a, "prey": a[::-1]})
             return s, s.done.sum()
 

@@ -12,11 +12,13 @@ wrong-shape or non-finite messages are rejected and counted by kind.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import logging
 import os
 import pathlib
+import queue
 import signal
 import threading
 import time
@@ -108,7 +110,7 @@ class Learner:
         self.rejected = Rejections(f"learner[{role}]")
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
                          "checkpoints_registered": 0}
-        self.lags: list[int] = []
+        self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
         self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
         self.terrain: dict[str, dict] = {}  # actor id -> its latest terrain level share and cap
         self.stop = threading.Event()
@@ -185,7 +187,13 @@ class Learner:
     # --- messages ---
 
     def parse(self, key: str, payload: bytes, version: int):
-        """-> (CompactTrajectory, behaviour version) or None when rejected / stale."""
+        """-> ((CompactTrajectory, VisionCompact | None), lag) or None when rejected / stale."""
+        decoded = self.decode(key, payload)
+        return None if decoded is None else self.admit(*decoded, version=version)
+
+    def decode(self, key: str, payload: bytes):
+        """A trajectory message -> ((CompactTrajectory, VisionCompact | None), behaviour version),
+        or None when it is rejected (counted by kind). Runs on the decoder thread (serve)."""
         try:
             msg = wire.decode(payload, expect_kind="trajectory")
             if msg.role != self.role:
@@ -203,12 +211,18 @@ class Learner:
             self.rejected("bad_shape", str(err))
             return None
         self._note_terrain(msg)
-        lag = version - msg.param_version
+        return (c, v), msg.param_version
+
+    def admit(self, trajectory, param_version: int, version: int):
+        """-> (trajectory, lag) when its behaviour version is at most max_policy_lag behind the
+        current one, else None (counted as stale). Runs where the update does, so the lag is
+        the one the update sees."""
+        lag = version - param_version
         if lag > self.cfg.max_policy_lag or lag < 0:
             self.counters["dropped_stale"] += 1
             return None
         self.lags.append(lag)
-        return (c, v), lag
+        return trajectory, lag
 
     def _note_terrain(self, msg):
         """Each actor's latest terrain difficulty distribution and level cap (from the
@@ -223,14 +237,15 @@ class Learner:
     def terrain_summary(self):
         """The difficulty distribution of the trajectories it learns from: the mean of the
         actors' latest level shares, and each actor's level cap."""
-        rows = [t["level_share"] for t in self.terrain.values()]
+        terrain = list(self.terrain.items())  # one step: the decoder thread writes it
+        rows = [t["level_share"] for _, t in terrain]
         if not rows or len({len(r) for r in rows}) != 1:
             return {}
         return {"level_share": [round(sum(col) / len(rows), 4) for col in zip(*rows)],
-                "level_cap": {a: t["level_cap"] for a, t in self.terrain.items()}}
+                "level_cap": {a: t["level_cap"] for a, t in terrain}}
 
     def status(self):
-        lags = sorted(self.lags[-1000:])
+        lags = sorted(list(self.lags))
         return {"service": "learner", "role": self.role, "counters": dict(self.counters),
                 "rejected": self.rejected.snapshot(), "median_policy_lag": lags[len(lags) // 2] if lags else None,
                 "metrics": self.metrics, "terrain": self.terrain_summary()}
@@ -267,13 +282,23 @@ class Learner:
             publisher.put(latest["bytes"])
             self.counters["version"] = version
             log.info("learner %s serving at version %d (update %d)", self.role, version, int(state.update_step))
+            # Decoding a trajectory (checksum, finite check, shapes: ~60 ms for 4096 envs x 32
+            # steps on a CPU core) runs on its own thread, so it overlaps the update on the card
+            # instead of adding to every cycle. Its queue is bounded: when it is full the decoder
+            # stops taking from the inbox, and a full inbox pushes back on the actors.
+            decoded: queue.Queue = queue.Queue(maxsize=self.cfg.trajectories_per_update)
+            decoder = threading.Thread(target=self._decode_loop, args=(inbox, decoded), name="decoder", daemon=True)
+            decoder.start()
             pending = []
             try:
                 while not self.stop.is_set():
-                    item = inbox.get(timeout=0.5)
-                    if item is None:
+                    try:
+                        item = decoded.get(timeout=0.5)
+                    except queue.Empty:
+                        if not decoder.is_alive():
+                            raise RuntimeError("the learner's decoder thread died") from None
                         continue
-                    parsed = self.parse(*item, version=version)
+                    parsed = self.admit(*item, version=version)
                     if parsed is None:
                         continue
                     pending.append(parsed[0])
@@ -304,12 +329,34 @@ class Learner:
                                  float(m["loss/value"]), float(m["ppo/approx_kl"]),
                                  self.terrain_summary().get("level_share", "-"))
             finally:
+                self.stop.set()  # ends the decoder thread too
                 if self.counters["updates"]:
                     self.save(state, env_steps, None, checkpoint_id)
                 inbox.close()
+                decoder.join(timeout=5.0)
                 for entity in (token, status, params_queryable, subscriber, publisher):
                     entity.undeclare()
         log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
+
+    def _decode_loop(self, inbox: BoundedInbox, decoded: queue.Queue):
+        """Inbox messages -> decoded trajectories, until stop. A rejected message is counted
+        and skipped (decode never raises on bad input)."""
+        while not self.stop.is_set():
+            item = inbox.get(timeout=0.5)
+            if item is None:
+                continue
+            try:
+                trajectory = self.decode(*item)
+            except Exception as err:  # noqa: BLE001  decode rejects bad input itself; this is a bug's
+                # exception on some message: counted and logged once, the learner goes on.
+                self.rejected("decode_error", repr(err))
+                continue
+            while trajectory is not None and not self.stop.is_set():
+                try:
+                    decoded.put(trajectory, timeout=0.5)
+                    break
+                except queue.Full:
+                    continue
 
 
 def _concat(items: list[tuple]) -> tuple:

@@ -177,7 +177,8 @@ class Lidar:
         self.cfg = cfg
         self.directions = jnp.asarray(ray_directions(cfg))
         az, el = ray_angles(cfg)
-        self._angles = jnp.asarray(np.stack([np.sin(az), np.cos(az), el], -1))  # [K, 3]
+        # [K, 6] each ray's fixed part of its eq. 9 point: direction, sin and cos azimuth, elevation
+        self.rays = jnp.concatenate([self.directions, jnp.asarray(np.stack([np.sin(az), np.cos(az), el], -1))], -1)
         self.planes = tuple(jnp.asarray(x) for x in arena_planes(model, static_planes))
         self.opponent = opponent  # role -> the geoms of that role's opponent
         self.geom_size = jnp.asarray(model.geom_size, jnp.float32)
@@ -222,12 +223,11 @@ class Lidar:
 
     def scan_codes(self, codes):
         """uint8 codes [..., K] -> the eq. 9 points in factored form (RangeScan)."""
-        return RangeScan(codes.astype(jnp.float32) * (1.0 / 255.0), jnp.concatenate([self.directions, self._angles], -1))
+        return RangeScan(codes.astype(jnp.float32) * (1.0 / 255.0), self.rays)
 
     def encode(self, distance):
         """eq. 9: [K] ranges -> [K, 7] points (hit point / rho_max, rho / rho_max, sin, cos, elev)."""
-        rho = distance / self.cfg.range_m
-        return jnp.concatenate([rho[:, None] * self.directions, rho[:, None], self._angles], -1)
+        return RangeScan(distance / self.cfg.range_m, self.rays).points()
 
 
 def _to_world(directions, yaw):

@@ -245,7 +245,7 @@ class Learner:
                 "level_cap": {a: t["level_cap"] for a, t in terrain}}
 
     def status(self):
-        lags = sorted(list(self.lags))
+        lags = sorted(self.lags)  # one C-level copy: the update loop appends to it
         return {"service": "learner", "role": self.role, "counters": dict(self.counters),
                 "rejected": self.rejected.snapshot(), "median_policy_lag": lags[len(lags) // 2] if lags else None,
                 "metrics": self.metrics, "terrain": self.terrain_summary()}

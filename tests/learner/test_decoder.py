@@ -36,7 +36,7 @@ def _payload(learner, param_version, T=4, B=3):
     return wire.encode(wire.Message("trajectory", "prey", arrays, param_version=param_version, actor_id="a"))
 
 
-def test_the_decoder_skips_bad_messages_survives_a_bug_and_the_lag_is_taken_on_admission(tmp_path, caplog):
+def test_the_decoder_skips_bad_messages_survives_a_bug_and_the_lag_is_taken_on_admission(tmp_path):
     learner = Learner(load_learner_file(None, {"learner.max_truncated": 8,
                                                "learner.checkpoint_dir": str(tmp_path / "ckpt")}), "prey")
     good, later, buggy = _payload(learner, 3), _payload(learner, 5), _payload(learner, 4)

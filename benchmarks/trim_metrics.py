@@ -27,4 +27,6 @@ def main(src, dst):
 
 
 if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        sys.exit(f"usage: {sys.argv[0]} SRC_METRICS_JSONL DST_JSONL")
     main(*sys.argv[1:3])

@@ -284,8 +284,9 @@ class Learner:
             log.info("learner %s serving at version %d (update %d)", self.role, version, int(state.update_step))
             # Decoding a trajectory (checksum, finite check, shapes: ~47 ms for 4096 envs x 32
             # steps on a CPU core, benchmarks/learner_decode.py) runs on its own thread, so it
-            # overlaps the update on the card instead of adding to every cycle. Its queue is bounded: when it is full the decoder
-            # stops taking from the inbox, and a full inbox pushes back on the actors.
+            # overlaps the update on the card instead of adding to every cycle. Its queue is
+            # bounded: when it is full the decoder stops taking from the inbox, and a full inbox
+            # pushes back on the actors.
             decoded: queue.Queue = queue.Queue(maxsize=self.cfg.trajectories_per_update)
             decoder = threading.Thread(target=self._decode_loop, args=(inbox, decoded), name="decoder", daemon=True)
             decoder.start()

@@ -62,6 +62,7 @@ num_envs = {num_envs}
 horizon = {horizon}
 matchmaking = false
 max_rollouts_per_version = {pace}
+state_dir = "{tmp}/actor_pool"
 """
     if placement is not None:
         text += "devices = [" + ", ".join(f'"{d}"' for d in placement.actor_devices) + "]\n"
@@ -81,15 +82,16 @@ def totals(statuses):
 
 def counters(statuses):
     """The counters that explain a rate: per learner role its updates, trajectories and stale
-    drops; summed over the actor workers their rollouts and time spent waiting for params."""
+    drops and time spent waiting for a batch; summed over the actor workers their rollouts, time
+    spent waiting for params and time spent waiting for their sender thread."""
     out = {}
     for s in statuses:
         c = s["counters"]
         if s["service"] == "learner":
-            for name in ("updates", "trajectories", "dropped_stale"):
+            for name in ("updates", "trajectories", "dropped_stale", "wait_s"):
                 out[f"{s['role']}/{name}"] = c.get(name, 0)
         elif s["service"] == "actor":
-            for name in ("rollouts", "pace_wait_s", "pace_timeouts"):
+            for name in ("rollouts", "pace_wait_s", "pace_timeouts", "send_wait_s"):
                 out[f"actors/{name}"] = out.get(f"actors/{name}", 0) + c.get(name, 0)
     return out
 
@@ -216,8 +218,13 @@ def main(argv=None):
     parser.add_argument("--warmup-timeout", type=float, default=900.0)
     parser.add_argument("--mps", action="store_true",
                         help="run the services under CUDA MPS (the fused baseline runs without it)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="pipeline runs (each with fresh services) against one fused baseline; "
+                             "'pipeline' and 'ratio' are the median run's")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
     if args.trajectories_per_update is None:
         args.trajectories_per_update = args.workers
     if args.pace and args.pace * args.workers < args.trajectories_per_update:
@@ -225,10 +232,22 @@ def main(argv=None):
                      f"--trajectories-per-update {args.trajectories_per_update}: every update would wait out the "
                      "pace timeout")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-pipeline-"))
+    runs = []
     with mps_daemon(tmp) if args.mps else contextlib.nullcontext():
-        measured = pipeline(args, tmp)
-    result = {"pipeline": measured, "fused": fused(args, tmp), "args": vars(args)}
+        for i in range(args.repeats):
+            run_dir = tmp / f"run{i}"  # fresh learners each time: no resumed checkpoints
+            run_dir.mkdir()
+            runs.append(pipeline(args, run_dir))
+            print(f"pipeline run {i + 1}/{args.repeats}: {runs[-1]['learned_env_steps_per_s']:.4g} learned "
+                  "env-steps/s", file=sys.stderr, flush=True)
+    rates = sorted(r["learned_env_steps_per_s"] for r in runs)
+    # the lower middle run for an even count: a median that never flatters
+    median = runs[[r["learned_env_steps_per_s"] for r in runs].index(rates[(len(rates) - 1) // 2])]
+    result = {"pipeline": median, "fused": fused(args, tmp), "args": vars(args)}
     result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"]
+    if args.repeats > 1:
+        result["runs"] = runs
+        result["ratios"] = [r["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"] for r in runs]
     print(json.dumps(result, indent=1))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(result, indent=1))

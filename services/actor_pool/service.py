@@ -25,12 +25,14 @@ matchmaking replies are rejected and counted; the pool restarts a worker that di
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import hashlib
 import json
 import logging
 import os
 import pathlib
+import queue
 import signal
 import subprocess
 import sys
@@ -269,65 +271,117 @@ class Worker:
                 key = jax.random.PRNGKey(self.cfg.seed * 1000 + self.index)
                 key, reset_key = jax.random.split(key)
                 env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
-                unreported: list[dict] = []
+                # Copying a rollout off the card, encoding and publishing it (~60 MB for both
+                # roles at 4096 envs x 32 steps) runs on a thread of its own while the next
+                # rollout runs on the card. Its queue holds one rollout: a sender slower than the
+                # card makes this loop wait, so memory stays bounded.
+                outbox: queue.Queue = queue.Queue(maxsize=1)
+                sender = threading.Thread(target=self._send_loop, args=(outbox, publishers, league),
+                                          name="sender", daemon=True)
+                sender.start()
+                self.counters["send_wait_s"] = 0.0
                 assignment, rollouts_left = SAME_ERA, 0
-                while not self.stop.is_set():
-                    if rollouts_left == 0:
-                        new = self.next_assignment(session, league)
-                        if new.frozen_id != assignment.frozen_id:
-                            # a new opponent: fresh episodes, so each reported one had a single opponent
-                            key, reset_key = jax.random.split(key)
-                            env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
-                        assignment, rollouts_left = new, self.cfg.assignment_rollouts
-                        self.counters["assignments_league" if new.frozen_id else "assignments_same_era"] += 1
-                    rollouts_left -= 1
-                    self.pace.wait(assignment.learning, self.stop)
-                    with self.lock:
-                        snapshot = dict(self.latest)
-                    if assignment.frozen_id:  # the league opponent acts with its frozen params
-                        snapshot[assignment.frozen_role] = (-1, assignment.frozen_id, assignment.frozen_params)
-                    params = {r: snapshot[r][2] for r in self.ROLES}
-                    key, k = jax.random.split(key)
-                    env_state, out, counts, terrain = self.step(params, env_state, k)
-                    self.sequence += 1
-                    terrain = {name: float(v) for name, v in jax.device_get(terrain).items()}
-                    if self.curriculum.observe(terrain):
-                        env_state = self.env.set_level_cap(env_state, self.curriculum.level)
-                        write_atomic(self.curriculum_path, json.dumps(self.curriculum.state_dict()).encode())
-                        log.info("terrain curriculum promoted to level %d", self.curriculum.level)
-                    level_share = [terrain[f"terrain/level_share/{i}"] for i in range(self.env.terrain.num_levels)]
-                    for role in assignment.learning:
-                        opponent = "prey" if role == "predator" else "predator"
-                        msg = wire.Message(
-                            kind="trajectory", role=role, arrays=self._arrays(jax.device_get(out[role])),
-                            param_version=snapshot[role][0], opponent_checkpoint=snapshot[opponent][1],
-                            actor_id=self.actor_id, sequence=self.sequence,
-                            meta={"opponent_version": snapshot[opponent][0], "assignment": assignment.kind,
-                                  "terrain_level_cap": self.curriculum.level, "terrain_level_share": level_share},
-                        )
-                        payload = wire.encode(msg)
-                        publishers[role].put(payload)
-                        self.pace.sent(role, snapshot[role][0])
-                        self.counters["bytes_sent"] += len(payload)
-                    self.counters["rollouts"] += 1
-                    self.counters["pace_wait_s"] = round(self.pace.waited_s, 3)
-                    self.counters["pace_timeouts"] = self.pace.timeouts
-                    self.counters["agent_steps"] += len(assignment.learning) * self.cfg.horizon * self.cfg.num_envs
-                    if self.cfg.report_results:
-                        result = self._result(jax.device_get(counts), snapshot)
-                        if result is not None:
-                            unreported.append(result)
-                        if unreported and all(snapshot[r][1] for r in self.ROLES):
-                            try:
-                                league.report_results(unreported)
-                                self.counters["results_reported"] += len(unreported)
-                                unreported = []
-                            except (LeagueError, LeagueUnavailable) as err:
-                                log.warning("reporting results failed (kept for retry): %s", err)
-                        self.counters["results_pending"] = len(unreported)
+                try:
+                    while not self.stop.is_set():
+                        if rollouts_left == 0:
+                            new = self.next_assignment(session, league)
+                            if new.frozen_id != assignment.frozen_id:
+                                # a new opponent: fresh episodes, so each reported one had a single opponent
+                                key, reset_key = jax.random.split(key)
+                                env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
+                            assignment, rollouts_left = new, self.cfg.assignment_rollouts
+                            self.counters["assignments_league" if new.frozen_id else "assignments_same_era"] += 1
+                        rollouts_left -= 1
+                        self.pace.wait(assignment.learning, self.stop)
+                        with self.lock:
+                            snapshot = dict(self.latest)
+                        if assignment.frozen_id:  # the league opponent acts with its frozen params
+                            snapshot[assignment.frozen_role] = (-1, assignment.frozen_id, assignment.frozen_params)
+                        params = {r: snapshot[r][2] for r in self.ROLES}
+                        key, k = jax.random.split(key)
+                        env_state, out, counts, terrain = self.step(params, env_state, k)
+                        self.sequence += 1
+                        terrain = {name: float(v) for name, v in jax.device_get(terrain).items()}  # the rollout's end
+                        if self.curriculum.observe(terrain):
+                            env_state = self.env.set_level_cap(env_state, self.curriculum.level)
+                            write_atomic(self.curriculum_path, json.dumps(self.curriculum.state_dict()).encode())
+                            log.info("terrain curriculum promoted to level %d", self.curriculum.level)
+                        level_share = [terrain[f"terrain/level_share/{i}"] for i in range(self.env.terrain.num_levels)]
+                        for role in assignment.learning:  # counted now: the sender publishes it next
+                            self.pace.sent(role, snapshot[role][0])
+                        rollout = Rollout(out, counts, snapshot, assignment, self.curriculum.level, level_share,
+                                          self.sequence)
+                        waited = time.monotonic()
+                        while not self._hand_off(outbox, rollout, sender) and not self.stop.is_set():
+                            pass
+                        self.counters["send_wait_s"] = round(self.counters["send_wait_s"] + time.monotonic() - waited, 3)
+                finally:
+                    # What is queued is still published, then the sender ends; the pool kills a
+                    # worker 30 s after asking it to stop.
+                    deadline = time.monotonic() + 20.0
+                    while sender.is_alive() and time.monotonic() < deadline:
+                        with contextlib.suppress(RuntimeError):  # it died meanwhile: nothing to end
+                            if self._hand_off(outbox, None, sender):
+                                break
+                    sender.join(timeout=max(0.0, deadline - time.monotonic()))
             finally:
                 for entity in (token, status, sub, *publishers.values()):
                     entity.undeclare()
+
+    @staticmethod
+    def _hand_off(outbox: queue.Queue, rollout, sender: threading.Thread) -> bool:
+        """Queues `rollout` for the sender -> True; False after a short wait (try again). A dead
+        sender raises: its exception was logged, and the pool restarts this worker."""
+        if not sender.is_alive():
+            raise RuntimeError("the worker's sender thread died")
+        try:
+            outbox.put(rollout, timeout=0.5)
+            return True
+        except queue.Full:
+            return False
+
+    def _send_loop(self, outbox: queue.Queue, publishers, league):
+        """Rollouts -> their learning roles' trajectories on the wire and their episodes reported
+        to league_db, in order, until a None. Results not yet accepted are kept for the next try."""
+        from services.common import wire
+        from services.common.league_client import LeagueError, LeagueUnavailable
+
+        jax = self.jax
+        unreported: list[dict] = []
+        try:
+            while (rollout := outbox.get()) is not None:
+                snapshot = rollout.snapshot
+                for role in rollout.assignment.learning:
+                    opponent = "prey" if role == "predator" else "predator"
+                    msg = wire.Message(
+                        kind="trajectory", role=role, arrays=self._arrays(jax.device_get(rollout.out[role])),
+                        param_version=snapshot[role][0], opponent_checkpoint=snapshot[opponent][1],
+                        actor_id=self.actor_id, sequence=rollout.sequence,
+                        meta={"opponent_version": snapshot[opponent][0], "assignment": rollout.assignment.kind,
+                              "terrain_level_cap": rollout.level_cap, "terrain_level_share": rollout.level_share},
+                    )
+                    payload = wire.encode(msg)
+                    publishers[role].put(payload)
+                    self.counters["bytes_sent"] += len(payload)
+                self.counters["rollouts"] += 1
+                self.counters["pace_wait_s"] = round(self.pace.waited_s, 3)
+                self.counters["pace_timeouts"] = self.pace.timeouts
+                self.counters["agent_steps"] += len(rollout.assignment.learning) * self.cfg.horizon * self.cfg.num_envs
+                if self.cfg.report_results:
+                    result = self._result(jax.device_get(rollout.counts), snapshot, rollout.sequence)
+                    if result is not None:
+                        unreported.append(result)
+                    if unreported and all(snapshot[r][1] for r in self.ROLES):
+                        try:
+                            league.report_results(unreported)
+                            self.counters["results_reported"] += len(unreported)
+                            unreported = []
+                        except (LeagueError, LeagueUnavailable) as err:
+                            log.warning("reporting results failed (kept for retry): %s", err)
+                    self.counters["results_pending"] = len(unreported)
+        except Exception:
+            log.exception("the sender thread failed")
+            raise
 
     def _arrays(self, compacted):
         c, v = compacted
@@ -336,7 +390,7 @@ class Worker:
             arrays.update(self.compact.vision_to_arrays(v))
         return arrays
 
-    def _result(self, counts, snapshot):
+    def _result(self, counts, snapshot, sequence: int):
         """One `training` result per rollout, attributed to both roles' latest registered
         checkpoints (the params in use are at most checkpoint_every updates newer)."""
         episodes = int(sum(int(v) for v in counts.values()))
@@ -344,9 +398,9 @@ class Worker:
         if episodes == 0 or not pred_ckpt or not prey_ckpt:
             return None
         return {
-            "result_id": f"{self.actor_id}:{self.sequence}", "predator_ckpt": pred_ckpt, "prey_ckpt": prey_ckpt,
+            "result_id": f"{self.actor_id}:{sequence}", "predator_ckpt": pred_ckpt, "prey_ckpt": prey_ckpt,
             **{name: int(v) for name, v in counts.items()}, "episodes": episodes, "source": "training",
-            "seeds": [self.cfg.seed, self.index, self.sequence], "sim_version": self.sim_version,
+            "seeds": [self.cfg.seed, self.index, sequence], "sim_version": self.sim_version,
         }
 
 
@@ -366,6 +420,20 @@ class Assignment:
 
 
 SAME_ERA = Assignment()
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollout:
+    """One rollout on its way to the sender thread: its outputs (still on the card) and what it
+    was played with."""
+
+    out: dict
+    counts: Any
+    snapshot: dict  # role -> (param version, checkpoint id, params)
+    assignment: Assignment
+    level_cap: int
+    level_share: list
+    sequence: int
 
 
 def _parse_match(body: dict, role: str) -> dict:

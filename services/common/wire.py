@@ -66,7 +66,7 @@ def _dtype_name(a: np.ndarray) -> str:
 
 
 def encode(msg: Message) -> bytes:
-    specs, chunks, offset = [], [], 0
+    specs, chunks, offset, crc = [], [], 0, 0
     for name, value in msg.arrays.items():
         a = np.asarray(value)
         # JAX runs in 32 bits here: 64-bit leaves (Python floats and ints in a pytree, e.g. a
@@ -78,17 +78,18 @@ def encode(msg: Message) -> bytes:
                 raise WireError("bad_dtype", f"{name}: int64 values beyond int32")
             a = a.astype(np.int32)
         dtype = _dtype_name(a)
-        data = np.ascontiguousarray(a, dtype=DTYPES[dtype]).tobytes()
+        data = np.ascontiguousarray(a, dtype=DTYPES[dtype]).reshape(-1).view(np.uint8)  # no copy yet
         specs.append({"name": name, "dtype": dtype, "shape": list(a.shape), "offset": offset, "nbytes": len(data)})
         chunks.append(data)
+        crc = zlib.crc32(data, crc)
         offset += len(data)
-    body = b"".join(chunks)
     header = msgpack.packb({
         "schema": SCHEMA_VERSION, "kind": msg.kind, "role": msg.role, "param_version": int(msg.param_version),
         "opponent_checkpoint": msg.opponent_checkpoint, "actor_id": msg.actor_id, "sequence": int(msg.sequence),
-        "meta": msg.meta, "arrays": specs, "crc32": zlib.crc32(body),
+        "meta": msg.meta, "arrays": specs, "crc32": crc,
     }, use_bin_type=True)
-    return MAGIC + _HEADER_LEN.pack(len(header)) + header + body
+    # One join: the body is copied once (a trajectory is ~31 MB), its checksum taken chunk by chunk.
+    return b"".join([MAGIC, _HEADER_LEN.pack(len(header)), header, *chunks])
 
 
 def decode(payload: bytes, expect_kind: str | None = None, check_finite: bool = True) -> Message:

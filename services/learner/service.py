@@ -64,8 +64,13 @@ class LearnerServiceConfig:
     one card: the first card only."""
 
 
+@dataclasses.dataclass
+class Batch:
+    """`trajectories_per_update` decoded trajectories with their behaviour versions, joined and
+    already on the learner's card(s): the decoder thread builds it while the update runs."""
 
-
+    items: list  # [((CompactTrajectory, VisionCompact | None), behaviour param version)]
+    placed: tuple  # (CompactTrajectory, VisionCompact | None) of device arrays
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,6 +119,9 @@ class Learner:
         self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
         self.terrain: dict[str, dict] = {}  # actor id -> its latest terrain level share and cap
         self.stop = threading.Event()
+        # Fresh trajectories of a batch that also held a stale one, handed back by the update
+        # loop to the decoder thread, which joins them with the next ones.
+        self.returned: collections.deque = collections.deque()
         self.data_parallel = None
         if self.cfg.data_parallel and len(jax.local_devices()) > 1:
             from services.learner.data_parallel import DataParallel
@@ -224,6 +232,33 @@ class Learner:
         self.lags.append(lag)
         return trajectory, lag
 
+    def take(self, batch: Batch, version: int):
+        """-> the batch's device arrays when every trajectory in it is at most max_policy_lag
+        behind `version` (their lags recorded), else None: the stale ones are dropped and
+        counted, the fresh ones go back to the decoder to be joined with the next. Runs where the
+        update does, so the lag is the one the update sees."""
+        fresh = []
+        for trajectory, param_version in batch.items:
+            lag = version - param_version
+            if lag > self.cfg.max_policy_lag or lag < 0:
+                self.counters["dropped_stale"] += 1
+            else:
+                fresh.append((trajectory, param_version, lag))
+        if len(fresh) < len(batch.items):
+            self.returned.extend((trajectory, param_version) for trajectory, param_version, _ in fresh)
+            return None
+        self.lags.extend(lag for _, _, lag in fresh)
+        self.counters["trajectories"] += len(fresh)
+        return batch.placed
+
+    def place(self, joined: tuple) -> tuple:
+        """Host arrays -> the learner's card(s), the copy finished (so the update never waits on it)."""
+        if self.data_parallel is not None:
+            placed, _ = self.data_parallel.place_batch(*joined)
+        else:
+            placed = jax.device_put(joined, jax.local_devices()[0])
+        return jax.block_until_ready(placed)
+
     def _note_terrain(self, msg):
         """Each actor's latest terrain difficulty distribution and level cap (from the
         trajectory's meta; malformed values are ignored, they carry no training data)."""
@@ -283,33 +318,30 @@ class Learner:
             self.counters["version"] = version
             log.info("learner %s serving at version %d (update %d)", self.role, version, int(state.update_step))
             # Decoding a trajectory (checksum, finite check, shapes: ~47 ms for 4096 envs x 32
-            # steps on a CPU core, benchmarks/learner_decode.py) runs on its own thread, so it
-            # overlaps the update on the card instead of adding to every cycle. Its queue is
-            # bounded: when it is full the decoder stops taking from the inbox, and a full inbox
-            # pushes back on the actors.
-            decoded: queue.Queue = queue.Queue(maxsize=self.cfg.trajectories_per_update)
-            decoder = threading.Thread(target=self._decode_loop, args=(inbox, decoded), name="decoder", daemon=True)
+            # steps on a CPU core, benchmarks/learner_decode.py), joining a batch of them (~13 ms
+            # for two) and copying it to the card run on a thread of their own, so they overlap
+            # the update instead of adding to every cycle. Its queue holds one batch: when it is
+            # full the decoder stops taking from the inbox, and a full inbox pushes back on the
+            # actors.
+            batches: queue.Queue = queue.Queue(maxsize=1)
+            decoder = threading.Thread(target=self._decode_loop, args=(inbox, batches), name="decoder", daemon=True)
             decoder.start()
-            pending = []
+            self.counters["wait_s"] = 0.0
             try:
                 while not self.stop.is_set():
+                    waited = time.monotonic()
                     try:
-                        item = decoded.get(timeout=0.5)
+                        ready = batches.get(timeout=0.5)
                     except queue.Empty:
                         if not decoder.is_alive():
                             raise RuntimeError("the learner's decoder thread died") from None
                         continue
-                    parsed = self.admit(*item, version=version)
-                    if parsed is None:
+                    finally:
+                        self.counters["wait_s"] = round(self.counters["wait_s"] + time.monotonic() - waited, 3)
+                    placed = self.take(ready, version)
+                    if placed is None:
                         continue
-                    pending.append(parsed[0])
-                    self.counters["trajectories"] += 1
-                    if len(pending) < self.cfg.trajectories_per_update:
-                        continue
-                    batch, vision = _concat(pending)
-                    pending = []
-                    if self.data_parallel is not None:
-                        (batch, vision), _ = self.data_parallel.place_batch(batch, vision)
+                    batch, vision = placed
                     key, k = jax.random.split(key)
                     state, estimator_opt, metrics = self._update(state, estimator_opt, batch, vision, k)
                     steps = int(np.prod(batch.log_prob.shape))
@@ -339,22 +371,38 @@ class Learner:
                     entity.undeclare()
         log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
 
-    def _decode_loop(self, inbox: BoundedInbox, decoded: queue.Queue):
-        """Inbox messages -> decoded trajectories, until stop. A rejected message is counted
-        and skipped (decode never raises on bad input)."""
+    def _decode_loop(self, inbox: BoundedInbox, batches: queue.Queue):
+        """Inbox messages -> decoded trajectories -> Batches of `trajectories_per_update` on the
+        card, until stop. A rejected message is counted and skipped (decode never raises on bad
+        input); trajectories that cannot be joined (actors with different horizons) are counted
+        and dropped."""
+        items = []
         while not self.stop.is_set():
-            item = inbox.get(timeout=0.5)
-            if item is None:
+            while self.returned and len(items) < self.cfg.trajectories_per_update:
+                items.append(self.returned.popleft())
+            if len(items) < self.cfg.trajectories_per_update:
+                got = inbox.get(timeout=0.5)
+                if got is None:
+                    continue
+                try:
+                    trajectory = self.decode(*got)
+                except Exception as err:  # noqa: BLE001  decode rejects bad input itself; this is a bug's
+                    # exception on some message: counted and logged once, the learner goes on.
+                    self.rejected("decode_error", repr(err))
+                    continue
+                if trajectory is not None:
+                    items.append(trajectory)
                 continue
             try:
-                trajectory = self.decode(*item)
-            except Exception as err:  # noqa: BLE001  decode rejects bad input itself; this is a bug's
-                # exception on some message: counted and logged once, the learner goes on.
-                self.rejected("decode_error", repr(err))
+                batch = Batch(items, self.place(_concat([trajectory for trajectory, _ in items])))
+            except ValueError as err:
+                self.rejected("join_error", f"{len(items)} trajectories: {err}")
+                items = []
                 continue
-            while trajectory is not None and not self.stop.is_set():
+            items = []
+            while not self.stop.is_set():
                 try:
-                    decoded.put(trajectory, timeout=0.5)
+                    batches.put(batch, timeout=0.5)
                     break
                 except queue.Full:
                     continue
@@ -373,19 +421,20 @@ def _concat(items: list[tuple]) -> tuple:
 
 
 def _concat_compact(items: list[compact.CompactTrajectory]) -> compact.CompactTrajectory:
-    """Trajectories side by side along the env axis (same T); truncation indices re-based."""
-    T, B = items[0].log_prob.shape
+    """Trajectories side by side along the env axis (same T, any env counts); truncation indices
+    re-based."""
     out = {}
     for name, axis in compact.ENV_AXIS.items():
         if axis is not None:  # the truncated-step list is re-based below
             out[name] = np.concatenate([getattr(c, name) for c in items], axis=axis)
-    total_b = B * len(items)
+    widths = [c.log_prob.shape[1] for c in items]
+    total_b, offsets = sum(widths), np.cumsum([0, *widths[:-1]])
     idx, feats = [], []
-    for i, c in enumerate(items):
+    for c, B, offset in zip(items, widths, offsets):
         valid = np.asarray(c.truncated_index) >= 0
         flat = np.asarray(c.truncated_index)[valid]
         t, b = flat // B, flat % B
-        idx.append(t * total_b + b + i * B)
+        idx.append(t * total_b + b + offset)
         feats.append(np.asarray(c.truncated_features)[valid])
     k = len(items[0].truncated_index) * len(items)
     idx = np.concatenate(idx).astype(np.int32)

@@ -33,3 +33,14 @@ def test_trajectories_join_on_their_env_axes_with_truncations_rebased():
     assert list(c.truncated_index) == [1, 13, 4, 16, -1, -1, -1, -1]
     np.testing.assert_array_equal(c.truncated_features[2:4], c1.truncated_features[:2])
     assert _concat([(c0, None), (c1, None)])[1] is None
+
+
+def test_trajectories_of_different_env_counts_join_with_each_ones_truncations_rebased():
+    rng = np.random.default_rng(1)
+    (c0, _), (c1, _) = _item(rng, B=3), _item(rng, B=5)
+    c, _ = _concat([(c0, None), (c1, None)])
+    assert c.features.shape == (4, 8, 5)
+    # (t=0, b=1), (t=2, b=1) of the first; (t=0, b=1), (t=1, b=2) of the second (flat 7 = 1 * 5 + 2), at envs 3..7
+    assert list(c.truncated_index) == [1, 17, 4, 13, -1, -1, -1, -1]
+    flat = np.asarray(c.truncated_index[:4])
+    np.testing.assert_array_equal(c.features[flat // 8, flat % 8][2:], c1.features[[0, 1], [1, 2]])

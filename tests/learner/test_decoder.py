@@ -1,10 +1,12 @@
 """The learner's decoder thread (services/learner/service.py): messages are decoded off the
 update loop, bad ones are counted and skipped, an unexpected exception on one message does not
-end the thread, and the policy lag is taken when the update loop admits a trajectory."""
+end the thread, batches are joined and on the card before the update loop takes them, and the
+policy lag is taken when the update loop takes a batch."""
 
 import queue
 import threading
 
+import jax
 import numpy as np
 
 from services.common import wire
@@ -36,9 +38,26 @@ def _payload(learner, param_version, T=4, B=3):
     return wire.encode(wire.Message("trajectory", "prey", arrays, param_version=param_version, actor_id="a"))
 
 
-def test_the_decoder_skips_bad_messages_survives_a_bug_and_the_lag_is_taken_on_admission(tmp_path):
-    learner = Learner(load_learner_file(None, {"learner.max_truncated": 8,
-                                               "learner.checkpoint_dir": str(tmp_path / "ckpt")}), "prey")
+def _learner(tmp_path, per_update=1):
+    return Learner(load_learner_file(None, {"learner.max_truncated": 8, "learner.trajectories_per_update": per_update,
+                                            "learner.checkpoint_dir": str(tmp_path / "ckpt")}), "prey")
+
+
+def _run_decoder(learner, inbox, count):
+    """Starts the decoder thread, takes `count` batches from it, stops it."""
+    batches = queue.Queue(maxsize=1)  # smaller than the inbox: the decoder waits on the loop
+    thread = threading.Thread(target=learner._decode_loop, args=(inbox, batches), daemon=True)
+    thread.start()
+    got = [batches.get(timeout=60) for _ in range(count)]
+    learner.stop.set()
+    thread.join(timeout=10)
+    assert not thread.is_alive()
+    learner.stop.clear()
+    return got
+
+
+def test_the_decoder_skips_bad_messages_survives_a_bug_and_the_lag_is_taken_when_the_update_takes_it(tmp_path):
+    learner = _learner(tmp_path)
     good, later, buggy = _payload(learner, 3), _payload(learner, 5), _payload(learner, 4)
     decode = learner.decode
 
@@ -49,22 +68,44 @@ def test_the_decoder_skips_bad_messages_survives_a_bug_and_the_lag_is_taken_on_a
 
     learner.decode = decode_with_a_bug
     inbox = ListInbox([("k", b"not a message"), ("k", good), ("k", buggy), ("k", good[:-10]), ("k", later)])
-    decoded = queue.Queue(maxsize=1)  # smaller than the inbox: the decoder waits on the loop
-    thread = threading.Thread(target=learner._decode_loop, args=(inbox, decoded), daemon=True)
-    thread.start()
-    first = decoded.get(timeout=30)
-    second = decoded.get(timeout=30)
-    learner.stop.set()
-    thread.join(timeout=10)
-    assert not thread.is_alive()
+    first, second = _run_decoder(learner, inbox, 2)
 
-    assert [first[1], second[1]] == [3, 5]  # the behaviour versions of the two good messages
-    assert isinstance(first[0][0], compact.CompactTrajectory) and first[0][1] is None
+    assert [[v for _, v in b.items] for b in (first, second)] == [[3], [5]]  # the two good messages' versions
+    batch, vision = first.placed
+    assert isinstance(batch, compact.CompactTrajectory) and vision is None
+    assert isinstance(batch.features, jax.Array)  # already on the card: the update does not wait for the copy
+    np.testing.assert_array_equal(np.asarray(batch.features), np.asarray(first.items[0][0][0].features))
     rejected = learner.rejected.snapshot()
     assert rejected.get("bad_magic") == 1 and rejected.get("decode_error") == 1 and sum(rejected.values()) == 3
     # The lag is the version the update loop is at minus the behaviour version, taken then.
-    assert learner.admit(*first, version=5)[1] == 2
-    assert learner.admit(*second, version=5)[1] == 0
-    assert learner.admit(*first, version=3 + learner.cfg.max_policy_lag + 1) is None
-    assert learner.counters["dropped_stale"] == 1
-    assert learner.status()["median_policy_lag"] == 2
+    assert learner.take(first, version=5) is first.placed
+    assert learner.take(second, version=5) is second.placed
+    assert learner.status()["median_policy_lag"] == 2 and learner.counters["trajectories"] == 2
+    assert learner.take(first, version=3 + learner.cfg.max_policy_lag + 1) is None
+    assert learner.counters["dropped_stale"] == 1 and learner.counters["trajectories"] == 2
+
+
+def test_a_stale_trajectory_in_a_batch_hands_the_fresh_one_back_to_be_joined_with_the_next(tmp_path):
+    learner = _learner(tmp_path, per_update=2)
+    stale, fresh, newer, newest = (_payload(learner, v, B=2 + i) for i, v in enumerate((1, 6, 7, 8)))
+    (batch,) = _run_decoder(learner, ListInbox([("k", stale), ("k", fresh)]), 1)
+    assert [v for _, v in batch.items] == [1, 6] and batch.placed[0].log_prob.shape == (4, 2 + 3)
+    assert learner.take(batch, version=7) is None  # 7 - 1 > max_policy_lag
+    assert learner.counters["dropped_stale"] == 1 and learner.counters["trajectories"] == 0
+    assert [v for _, v in learner.returned] == [6]
+    # The next batch joins the handed-back trajectory with the next message; the one after it waits.
+    (joined,) = _run_decoder(learner, ListInbox([("k", newer), ("k", newest)]), 1)
+    assert [v for _, v in joined.items] == [6, 7] and joined.placed[0].log_prob.shape == (4, 3 + 4)
+    assert not learner.returned
+    assert learner.take(joined, version=7) is joined.placed
+    assert learner.counters["trajectories"] == 2 and sorted(learner.lags) == [0, 1]
+
+
+def test_trajectories_that_cannot_be_joined_are_counted_and_the_decoder_goes_on(tmp_path):
+    learner = _learner(tmp_path, per_update=2)
+    short = _payload(learner, 1, T=3)  # another horizon than the others: no batch can hold both
+    inbox = ListInbox([("k", short), ("k", _payload(learner, 2)), ("k", _payload(learner, 3)),
+                       ("k", _payload(learner, 4))])
+    (batch,) = _run_decoder(learner, inbox, 1)
+    assert [v for _, v in batch.items] == [3, 4]
+    assert learner.rejected.snapshot() == {"join_error": 1}

@@ -220,7 +220,7 @@ def main(argv=None):
                         help="run the services under CUDA MPS (the fused baseline runs without it)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="pipeline runs (each with fresh services) against one fused baseline; "
-                             "'pipeline' and 'ratio' are the median run's")
+                             "'pipeline' and 'ratio' are the median run's (the lower middle one for an even count)")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     if args.repeats < 1:
@@ -240,9 +240,8 @@ def main(argv=None):
             runs.append(pipeline(args, run_dir))
             print(f"pipeline run {i + 1}/{args.repeats}: {runs[-1]['learned_env_steps_per_s']:.4g} learned "
                   "env-steps/s", file=sys.stderr, flush=True)
-    rates = sorted(r["learned_env_steps_per_s"] for r in runs)
     # the lower middle run for an even count: a median that never flatters
-    median = runs[[r["learned_env_steps_per_s"] for r in runs].index(rates[(len(rates) - 1) // 2])]
+    median = sorted(runs, key=lambda r: r["learned_env_steps_per_s"])[(len(runs) - 1) // 2]
     result = {"pipeline": median, "fused": fused(args, tmp), "args": vars(args)}
     result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"]
     if args.repeats > 1:

@@ -314,7 +314,8 @@ class Worker:
                         waited = time.monotonic()
                         while not self._hand_off(outbox, rollout, sender) and not self.stop.is_set():
                             pass
-                        self.counters["send_wait_s"] = round(self.counters["send_wait_s"] + time.monotonic() - waited, 3)
+                        waited = time.monotonic() - waited
+                        self.counters["send_wait_s"] = round(self.counters["send_wait_s"] + waited, 3)
                 finally:
                     # What is queued is still published, then the sender ends; the pool kills a
                     # worker 30 s after asking it to stop.

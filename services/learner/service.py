@@ -221,13 +221,20 @@ class Learner:
         self._note_terrain(msg)
         return (c, v), msg.param_version
 
-    def admit(self, trajectory, param_version: int, version: int):
-        """-> (trajectory, lag) when its behaviour version is at most max_policy_lag behind the
-        current one, else None (counted as stale). Runs where the update does, so the lag is
-        the one the update sees."""
+    def _lag(self, param_version: int, version: int) -> int | None:
+        """-> how many versions `param_version` is behind `version`, or None (counted as stale)
+        when that is more than max_policy_lag or negative."""
         lag = version - param_version
         if lag > self.cfg.max_policy_lag or lag < 0:
             self.counters["dropped_stale"] += 1
+            return None
+        return lag
+
+    def admit(self, trajectory, param_version: int, version: int):
+        """-> (trajectory, lag) when its behaviour version is at most max_policy_lag behind the
+        current one, else None (counted as stale); one message at a time (parse)."""
+        lag = self._lag(param_version, version)
+        if lag is None:
             return None
         self.lags.append(lag)
         return trajectory, lag
@@ -239,10 +246,8 @@ class Learner:
         update does, so the lag is the one the update sees."""
         fresh = []
         for trajectory, param_version in batch.items:
-            lag = version - param_version
-            if lag > self.cfg.max_policy_lag or lag < 0:
-                self.counters["dropped_stale"] += 1
-            else:
+            lag = self._lag(param_version, version)
+            if lag is not None:
                 fresh.append((trajectory, param_version, lag))
         if len(fresh) < len(batch.items):
             self.returned.extend((trajectory, param_version) for trajectory, param_version, _ in fresh)

@@ -10,7 +10,8 @@ runs the fused trainer with the same total number of envs for the same time in t
 
 `--mps` runs the services under CUDA's Multi-Process Service, so that the card runs their kernels
 side by side instead of time-slicing their contexts; the fused baseline runs after the daemon has
-quit, as a plain process.
+quit, as a plain process. `--mps-actor-threads 100 70` runs the pipeline once per cap on the
+actor workers' share of the card's SMs (`--repeats` times each), all against one fused baseline.
 """
 
 from __future__ import annotations
@@ -96,19 +97,22 @@ def counters(statuses):
     return out
 
 
-def pipeline(args, tmp, placement=None):
+def pipeline(args, tmp, placement=None, actor_threads=None):
     """The services on this host's cards: all on the default one, or as `placement`
-    (deploy/placement.py) puts them -> learned env-steps/s, bytes, lag."""
+    (deploy/placement.py) puts them -> learned env-steps/s, bytes, lag. `actor_threads` caps
+    the actor workers' share of the card's SMs under MPS (percent; None: no cap)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     workers = placement.workers if placement is not None else args.workers
     path = profile(tmp, endpoint, workers, args.num_envs, args.horizon, args.inbox, args.pace, placement,
                    args.trajectories_per_update)
     procs = []
 
-    def start(fraction, *cmd, cards=None):
+    def start(fraction, *cmd, cards=None, threads=None):
         env = dict(os.environ, XLA_PYTHON_CLIENT_MEM_FRACTION=str(fraction))
         if cards is not None:
             env["CUDA_VISIBLE_DEVICES"] = cards
+        if threads is not None:  # read by each MPS client when its CUDA context starts
+            env["CUDA_MPS_ACTIVE_THREAD_PERCENTAGE"] = str(threads)
         log = open(tmp / f"{cmd[0]}-{len(procs)}.log", "wb")
         procs.append(subprocess.Popen([sys.executable, "-m", "services.cli", "service", *cmd, "--config", str(path)],
                                       cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
@@ -119,11 +123,11 @@ def pipeline(args, tmp, placement=None):
         start(args.learner_fraction, "learner", "--role", "predator")
         start(args.learner_fraction, "learner", "--role", "prey")
         # The pool's workers inherit the fraction: the pool process itself imports no JAX.
-        start((1.0 - 2 * args.learner_fraction - 0.05) / args.workers, "actor-pool")
+        start((1.0 - 2 * args.learner_fraction - 0.05) / args.workers, "actor-pool", threads=actor_threads)
     else:  # the pool sets each worker's CUDA_VISIBLE_DEVICES from actor_pool.devices
         start(placement.learner_fraction, "learner", "--role", "predator", cards=placement.learner_predator)
         start(placement.learner_fraction, "learner", "--role", "prey", cards=placement.learner_prey)
-        start(placement.worker_fraction, "actor-pool")
+        start(placement.worker_fraction, "actor-pool", threads=actor_threads)
     session = open_session(ZenohConfig(connect=(endpoint,)))
     try:
         deadline = time.monotonic() + args.warmup_timeout
@@ -221,10 +225,19 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=1,
                         help="pipeline runs (each with fresh services) against one fused baseline; "
                              "'pipeline' and 'ratio' are the median run's (the lower middle one for an even count)")
+    parser.add_argument("--mps-actor-threads", type=int, nargs="+", default=None, metavar="PERCENT",
+                        help="with --mps: cap the actor workers' share of the card's SMs "
+                             "(CUDA_MPS_ACTIVE_THREAD_PERCENTAGE), one set of --repeats runs per value, "
+                             "all against one fused baseline; 100 is no cap")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be at least 1")
+    if args.mps_actor_threads is not None:
+        if not args.mps:
+            parser.error("--mps-actor-threads needs --mps (the cap is an MPS client setting)")
+        if any(not 1 <= t <= 100 for t in args.mps_actor_threads):
+            parser.error(f"--mps-actor-threads takes percentages in 1..100, got {args.mps_actor_threads}")
     if args.trajectories_per_update is None:
         args.trajectories_per_update = args.workers
     if args.pace and args.pace * args.workers < args.trajectories_per_update:
@@ -232,21 +245,37 @@ def main(argv=None):
                      f"--trajectories-per-update {args.trajectories_per_update}: every update would wait out the "
                      "pace timeout")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-pipeline-"))
-    runs = []
+    caps = args.mps_actor_threads or [None]
+    runs = {cap: [] for cap in caps}
     with mps_daemon(tmp) if args.mps else contextlib.nullcontext():
-        for i in range(args.repeats):
-            run_dir = tmp / f"run{i}"  # fresh learners each time: no resumed checkpoints
-            run_dir.mkdir()
-            runs.append(pipeline(args, run_dir))
-            print(f"pipeline run {i + 1}/{args.repeats}: {runs[-1]['learned_env_steps_per_s']:.4g} learned "
-                  "env-steps/s", file=sys.stderr, flush=True)
-    # the lower middle run for an even count: a median that never flatters
-    median = sorted(runs, key=lambda r: r["learned_env_steps_per_s"])[(len(runs) - 1) // 2]
-    result = {"pipeline": median, "fused": fused(args, tmp), "args": vars(args)}
-    result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"]
+        for cap in caps:
+            for i in range(args.repeats):
+                run_dir = tmp / f"run-{cap}-{i}"  # fresh learners each time: no resumed checkpoints
+                run_dir.mkdir()
+                runs[cap].append(pipeline(args, run_dir, actor_threads=cap))
+                print(f"pipeline run {i + 1}/{args.repeats}" + (f" (actors at {cap}% of SMs)" if cap else "")
+                      + f": {runs[cap][-1]['learned_env_steps_per_s']:.4g} learned env-steps/s",
+                      file=sys.stderr, flush=True)
+                if args.json:  # what a call cut off before the fused baseline still brings back
+                    pathlib.Path(args.json).write_text(json.dumps(
+                        {"runs": {str(c): r for c, r in runs.items()}, "args": vars(args)}, indent=1))
+    baseline = fused(args, tmp)
+    rate = baseline["learned_env_steps_per_s"]
+
+    def median(r):  # the lower middle run for an even count: a median that never flatters
+        return sorted(r, key=lambda x: x["learned_env_steps_per_s"])[(len(r) - 1) // 2]
+
+    # 'pipeline' and 'ratio' are the first cap's (no cap without --mps-actor-threads)
+    result = {"pipeline": median(runs[caps[0]]), "fused": baseline, "args": vars(args)}
+    result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / rate
     if args.repeats > 1:
-        result["runs"] = runs
-        result["ratios"] = [r["learned_env_steps_per_s"] / result["fused"]["learned_env_steps_per_s"] for r in runs]
+        result["runs"] = runs[caps[0]]
+        result["ratios"] = [r["learned_env_steps_per_s"] / rate for r in runs[caps[0]]]
+    if len(caps) > 1:
+        result["by_actor_threads"] = {
+            str(cap): {"pipeline": median(r), "ratio": median(r)["learned_env_steps_per_s"] / rate,
+                       "ratios": [x["learned_env_steps_per_s"] / rate for x in r]}
+            for cap, r in runs.items()}
     print(json.dumps(result, indent=1))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(result, indent=1))

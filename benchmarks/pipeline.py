@@ -238,6 +238,8 @@ def main(argv=None):
             parser.error("--mps-actor-threads needs --mps (the cap is an MPS client setting)")
         if any(not 1 <= t <= 100 for t in args.mps_actor_threads):
             parser.error(f"--mps-actor-threads takes percentages in 1..100, got {args.mps_actor_threads}")
+        if len(set(args.mps_actor_threads)) != len(args.mps_actor_threads):
+            parser.error(f"--mps-actor-threads names a cap twice: {args.mps_actor_threads} (use --repeats)")
     if args.trajectories_per_update is None:
         args.trajectories_per_update = args.workers
     if args.pace and args.pace * args.workers < args.trajectories_per_update:

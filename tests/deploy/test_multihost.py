@@ -139,9 +139,15 @@ connect = ["{ep['actor']}"]
         yield dict(net=net, tmp=tmp, profile=profile, session=session, ep=ep, member=member, stranger=stranger)
         session.close()
     finally:
-        for host in started:
-            subprocess.run(["ip", "netns", "exec", net.names[host], str(ROOT / "deploy/down"), "--profile",
-                            str(profile), "--host", host], cwd=ROOT, capture_output=True, timeout=180)
+        # the hosts go down at once, as separate machines would: each waits only on its own services
+        downs = [subprocess.Popen(["ip", "netns", "exec", net.names[host], str(ROOT / "deploy/down"), "--profile",
+                                   str(profile), "--host", host], cwd=ROOT, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL) for host in started]
+        for d in downs:
+            try:
+                d.wait(timeout=180)
+            except subprocess.TimeoutExpired:
+                d.kill()
         net.close()
 
 

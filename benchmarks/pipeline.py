@@ -264,20 +264,21 @@ def main(argv=None):
     baseline = fused(args, tmp)
     rate = baseline["learned_env_steps_per_s"]
 
-    def median(r):  # the lower middle run for an even count: a median that never flatters
-        return sorted(r, key=lambda x: x["learned_env_steps_per_s"])[(len(r) - 1) // 2]
+    def summary(r):
+        # the lower middle run for an even count: a median that never flatters
+        median = sorted(r, key=lambda x: x["learned_env_steps_per_s"])[(len(r) - 1) // 2]
+        return {"pipeline": median, "ratio": median["learned_env_steps_per_s"] / rate,
+                "ratios": [x["learned_env_steps_per_s"] / rate for x in r]}
 
+    by_cap = {cap: summary(r) for cap, r in runs.items()}
     # 'pipeline' and 'ratio' are the first cap's (no cap without --mps-actor-threads)
-    result = {"pipeline": median(runs[caps[0]]), "fused": baseline, "args": vars(args)}
-    result["ratio"] = result["pipeline"]["learned_env_steps_per_s"] / rate
+    first = by_cap[caps[0]]
+    result = {"pipeline": first["pipeline"], "fused": baseline, "args": vars(args), "ratio": first["ratio"]}
     if args.repeats > 1:
         result["runs"] = runs[caps[0]]
-        result["ratios"] = [r["learned_env_steps_per_s"] / rate for r in runs[caps[0]]]
+        result["ratios"] = first["ratios"]
     if len(caps) > 1:
-        result["by_actor_threads"] = {
-            str(cap): {"pipeline": median(r), "ratio": median(r)["learned_env_steps_per_s"] / rate,
-                       "ratios": [x["learned_env_steps_per_s"] / rate for x in r]}
-            for cap, r in runs.items()}
+        result["by_actor_threads"] = {str(cap): s for cap, s in by_cap.items()}
     print(json.dumps(result, indent=1))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(result, indent=1))

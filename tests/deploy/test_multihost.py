@@ -143,12 +143,16 @@ connect = ["{ep['actor']}"]
         downs = [subprocess.Popen(["ip", "netns", "exec", net.names[host], str(ROOT / "deploy/down"), "--profile",
                                    str(profile), "--host", host], cwd=ROOT, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL) for host in started]
-        for d in downs:
+        deadline, hung = time.monotonic() + 180, []
+        for host, d in zip(started, downs):
             try:
-                d.wait(timeout=180)
+                d.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 d.kill()
+                hung.append(host)
         net.close()
+        # as loud as the one-by-one subprocess.run(timeout=180) it replaces
+        assert not hung, f"deploy/down did not finish in 180 s on {hung}"
 
 
 def logs(h):

@@ -21,7 +21,6 @@ import contextlib
 import json
 import os
 import pathlib
-import shutil
 import signal
 import subprocess
 import sys
@@ -169,22 +168,20 @@ def pipeline(args, tmp, placement=None, actor_threads=None):
 
 @contextlib.contextmanager
 def mps_daemon(tmp):
-    """CUDA's Multi-Process Service for the processes started inside, in private pipe and log
-    folders. The daemon changes no device setting, but it would outlive the device call (it
-    daemonises), so it is always told to quit on the way out, leaving the card as it was found."""
-    control = shutil.which("nvidia-cuda-mps-control")
-    if control is None:
-        raise SystemExit("--mps: nvidia-cuda-mps-control is not on PATH (no NVIDIA driver tools here)")
-    folders = {"CUDA_MPS_PIPE_DIRECTORY": str(tmp / "mps-pipe"), "CUDA_MPS_LOG_DIRECTORY": str(tmp / "mps-log")}
-    for folder in folders.values():
-        os.makedirs(folder, exist_ok=True)
-    with unittest.mock.patch.dict(os.environ, folders):  # the daemon and the services inherit them
-        subprocess.run([control, "-d"], check=True)
+    """CUDA MPS for the services started inside (deploy/mps.py: private folders, told to quit on
+    the way out, leaving the card as it was found)."""
+    from deploy.mps import MpsDaemon, MpsError
+
+    daemon = MpsDaemon(tmp / "mps")
+    try:
+        daemon.start()
+    except MpsError as err:
+        raise SystemExit(f"--mps: {err}") from None
+    with unittest.mock.patch.dict(os.environ, daemon.env()):  # the services inherit the folders
         try:
             yield
         finally:
-            quit_ = subprocess.run([control], input=b"quit\n", timeout=60, capture_output=True)
-            print(f"mps daemon quit: rc {quit_.returncode}", file=sys.stderr)
+            print(f"mps daemon quit: rc {daemon.stop()}", file=sys.stderr)
 
 
 def fused(args, tmp):

@@ -73,6 +73,28 @@ class Devices:
 
 
 @dataclasses.dataclass(frozen=True)
+class MpsThreads:
+    """CUDA_MPS_ACTIVE_THREAD_PERCENTAGE per service kind under deploy.mps (0: no cap): the share
+    of the card's SMs that kind's processes may use. The actor pool's workers inherit it. Capping
+    the actors leaves SMs free for the learners' short updates (RESULTS.md, issue 5)."""
+
+    league_db: int = 0
+    router: int = 0
+    learner: int = 0
+    actor_pool: int = 0
+    evaluator: int = 0
+    dashboard: int = 0
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            if not 0 <= getattr(self, field.name) <= 100:
+                raise ValueError(f"mps_thread_percentage.{field.name} must be in 0..100 (0: no cap)")
+
+    def of(self, service: str) -> int:
+        return getattr(self, _kind(service))
+
+
+@dataclasses.dataclass(frozen=True)
 class DeployConfig:
     services: tuple[str, ...] = DEFAULT_SERVICES
     """What `deploy/up` starts on this host (the hub, league_db or router, always first)."""
@@ -92,6 +114,11 @@ class DeployConfig:
     """How often `up` prints its one-line summary."""
     memory_fraction: MemoryFractions = MemoryFractions()
     devices: Devices = Devices()
+    mps: bool = False
+    """Run the services under CUDA's Multi-Process Service (platform gpu): the card runs their
+    kernels side by side instead of time-slicing five contexts. The supervisor starts the control
+    daemon in private folders before the services and tells it to quit after them."""
+    mps_thread_percentage: MpsThreads = MpsThreads()
 
     def __post_init__(self):
         unknown = [s for s in self.services if s not in SERVICES]
@@ -101,6 +128,13 @@ class DeployConfig:
             raise ValueError("deploy.services lists a service twice")
         if self.platform not in ("cpu", "gpu"):
             raise ValueError(f"deploy.platform must be cpu or gpu, got {self.platform!r}")
+        if self.mps and self.platform != "gpu":
+            raise ValueError("deploy.mps needs deploy.platform = gpu (MPS shares a CUDA card)")
+        capped = [f.name for f in dataclasses.fields(self.mps_thread_percentage)
+                  if getattr(self.mps_thread_percentage, f.name)]
+        if capped and not self.mps:
+            raise ValueError(f"deploy.mps_thread_percentage.{capped[0]} needs deploy.mps = true "
+                             "(the cap is an MPS client setting)")
         if not 0 < self.backoff_initial_s <= self.backoff_max_s:
             raise ValueError("deploy: need 0 < backoff_initial_s <= backoff_max_s")
 

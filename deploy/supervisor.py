@@ -6,7 +6,9 @@ profile's services in order, the hub (league_db, the Zenoh router) first, each a
 them: a process that exits is restarted after a backoff (doubling from backoff_initial_s to
 backoff_max_s while it keeps dying young) and its restarts are counted. The run file
 `<run_dir>/run.json` (written atomically on every change) holds the supervisor's pid, the
-endpoints, and each service's pid, state, restarts and last exit. SIGTERM or SIGINT stops the
+endpoints, and each service's pid, state, restarts and last exit. With `deploy.mps` the
+supervisor starts CUDA's MPS control daemon (deploy/mps.py) in `<run_dir>/mps` before the
+services and quits it after them; `down` quits it too when the supervisor had to be killed. SIGTERM or SIGINT stops the
 services in reverse order (SIGTERM, then SIGKILL after stop_timeout_s), so Zenoh sessions close
 and files are finished. `up` on a run that exists resumes it: every service picks up its own
 state (league_db its database, the learners their checkpoints, the evaluator its round).
@@ -31,6 +33,7 @@ import sys
 import time
 from typing import Any
 
+from deploy.mps import MpsDaemon, MpsError, control_binary
 from deploy.profile import ROOT, START_ORDER, DeploySections, dump_toml, load_deploy, read_profile, resolve, run_dir
 from services.common.config import ConfigError
 from services.common.files import write_atomic
@@ -76,6 +79,7 @@ class Supervisor:
         self.stopping = False
         self.started = time.time()
         self.endpoints = self._endpoints()  # read once: the profile does not change under a running supervisor
+        self.mps = MpsDaemon(self.dir / "mps") if self.cfg.mps else None
 
     # --- processes ---
 
@@ -90,6 +94,8 @@ class Supervisor:
         devices = self.cfg.devices.of(name)
         if devices:
             env["CUDA_VISIBLE_DEVICES"] = devices
+        if self.mps is not None:
+            env = self.mps.client_env(env, self.cfg.mps_thread_percentage.of(name))
         return env
 
     def start(self, m: Managed):
@@ -125,6 +131,7 @@ class Supervisor:
             "run": self.run, "profile": str(self.profile), "state": state, "supervisor_pid": os.getpid(),
             "started": self.started, "updated": time.time(), "run_dir": str(self.dir),
             "endpoints": self.endpoints,
+            "mps": {"pipe_directory": str(self.mps.pipe_directory), "root": str(self.mps.root)} if self.mps else None,
             "services": {
                 m.name: {"pid": m.proc.pid if m.proc else None, "state": m.state, "restarts": m.restarts,
                          "started": m.started, "last_exit": m.last_exit, "log": str(self.logs / f"{m.name}.log")}
@@ -156,6 +163,13 @@ class Supervisor:
             self.say(f"resuming run {self.run!r} (its services pick up their own state)")
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
+        if self.mps is not None:
+            try:
+                self.mps.start()
+            except (MpsError, OSError, subprocess.TimeoutExpired) as err:
+                print(f"pounce: could not start CUDA MPS: {err}", file=sys.stderr)
+                return 1
+            self.say(f"MPS daemon up (pipe {self.mps.pipe_directory})")
         for m in self.managed.values():
             self.start(m)
             if m.name in ("league_db", "router"):
@@ -199,6 +213,8 @@ class Supervisor:
                 m.proc.wait()
             m.last_exit, m.proc, m.state = m.proc.returncode, None, "stopped"
             self.say(f"{m.name} stopped ({m.last_exit})")
+        if self.mps is not None:  # after its clients, so the daemon can stop its server
+            self.say(f"MPS daemon quit ({self.mps.stop()})")
         self.write_run_file("stopped")
         self.say("down")
 
@@ -260,6 +276,8 @@ def check_devices(profile: pathlib.Path, sections: DeploySections, cards: int | 
     import tomllib
 
     cfg = sections.deploy
+    if cfg.mps and control_binary() is None:
+        return "deploy.mps is on but nvidia-cuda-mps-control is not on PATH (the NVIDIA driver's tools)"
     wanted = {f"deploy.devices.{f.name}": getattr(cfg.devices, f.name) for f in dc.fields(cfg.devices)}
     pool = tomllib.loads(profile.read_text()).get("actor_pool", {}).get("devices", [])
     wanted.update({f"actor_pool.devices[{i}]": d for i, d in enumerate(pool)})
@@ -396,6 +414,13 @@ def down(args) -> int:
     for name, service_pid in left:
         print(f"pounce: {name} (pid {service_pid}) outlived the supervisor: SIGKILL", file=sys.stderr)
         os.kill(service_pid, signal.SIGKILL)
+    if state.get("mps") and state.get("state") != "stopped":  # the supervisor died before it quit the daemon
+        try:
+            code = MpsDaemon(pathlib.Path(state["mps"]["root"])).stop()
+        except (MpsError, OSError) as err:
+            code = f"failed: {err}"
+        if code is not None:
+            print(f"pounce: quit the MPS daemon the supervisor left ({code})", file=sys.stderr)
     print(f"run {state['run']!r} down")
     return 0
 

@@ -114,7 +114,7 @@ class Learner:
         self.checkpoint_dir = pathlib.Path(self.cfg.checkpoint_dir.format(run=self.run, role=role))
         self.rejected = Rejections(f"learner[{role}]")
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
-                         "checkpoints_registered": 0}
+                         "checkpoints_registered": 0, "wait_s": 0.0}
         self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
         self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
         self.terrain: dict[str, dict] = {}  # actor id -> its latest terrain level share and cap
@@ -331,18 +331,11 @@ class Learner:
             batches: queue.Queue = queue.Queue(maxsize=1)
             decoder = threading.Thread(target=self._decode_loop, args=(inbox, batches), name="decoder", daemon=True)
             decoder.start()
-            self.counters["wait_s"] = 0.0
             try:
                 while not self.stop.is_set():
-                    waited = time.monotonic()
-                    try:
-                        ready = batches.get(timeout=0.5)
-                    except queue.Empty:
-                        if not decoder.is_alive():
-                            raise RuntimeError("the learner's decoder thread died") from None
+                    ready = self._next_batch(batches, decoder)
+                    if ready is None:
                         continue
-                    finally:
-                        self.counters["wait_s"] = round(self.counters["wait_s"] + time.monotonic() - waited, 3)
                     placed = self.take(ready, version)
                     if placed is None:
                         continue
@@ -375,6 +368,20 @@ class Learner:
                 for entity in (token, status, params_queryable, subscriber, publisher):
                     entity.undeclare()
         log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
+
+    def _next_batch(self, batches: queue.Queue, decoder: threading.Thread) -> Batch | None:
+        """The decoder's next placed batch, or None after 0.5 s without one (time counted in
+        wait_s). Raises if the decoder has died while the learner is not stopping. On SIGTERM
+        the decoder may see the stop first and end, and that is a stop, not a death."""
+        waited = time.monotonic()
+        try:
+            return batches.get(timeout=0.5)
+        except queue.Empty:
+            if not decoder.is_alive() and not self.stop.is_set():
+                raise RuntimeError("the learner's decoder thread died") from None
+            return None
+        finally:
+            self.counters["wait_s"] = round(self.counters["wait_s"] + time.monotonic() - waited, 3)
 
     def _decode_loop(self, inbox: BoundedInbox, batches: queue.Queue):
         """Inbox messages -> decoded trajectories -> Batches of `trajectories_per_update` on the

@@ -246,3 +246,13 @@ def test_the_pool_plays_the_league_opponent_that_matchmaking_names(stack):
             q.undeclare()
     for name, p in stack.procs.items():
         assert p.poll() is None, f"{name} died\n{logs(stack)}"
+
+
+def test_sigterm_stops_every_process_with_exit_0(stack):
+    """Last in the module: a clean stop is a clean exit. (The learner once exited 2 here, having
+    mistaken its decoder thread's own stop for a death.)"""
+    for p in stack.procs.values():
+        p.send_signal(signal.SIGTERM)
+    codes = {name: p.wait(timeout=60) for name, p in stack.procs.items()}
+    assert set(codes.values()) == {0}, f"{codes}\n{logs(stack)}"
+    assert "decoder thread died" not in logs(stack)

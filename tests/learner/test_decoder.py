@@ -109,3 +109,22 @@ def test_trajectories_that_cannot_be_joined_are_counted_and_the_decoder_goes_on(
     (batch,) = _run_decoder(learner, inbox, 1)
     assert [v for _, v in batch.items] == [3, 4]
     assert learner.rejected.snapshot() == {"join_error": 1}
+
+
+def test_a_decoder_that_ended_on_stop_is_a_stop_and_one_that_died_is_an_error(tmp_path):
+    learner = _learner(tmp_path)
+    ended = threading.Thread(target=lambda: None)
+    ended.start()
+    ended.join()
+    batches = queue.Queue(maxsize=1)
+    try:
+        learner._next_batch(batches, ended)
+    except RuntimeError as err:
+        assert "decoder thread died" in str(err)
+    else:
+        raise AssertionError("a dead decoder while running went unnoticed")
+    learner.stop.set()  # SIGTERM: the decoder saw it first and ended
+    assert learner._next_batch(batches, ended) is None
+    batches.put("ready")
+    assert learner._next_batch(batches, ended) == "ready"
+    assert learner.counters["wait_s"] >= 1.0  # the two empty waits of 0.5 s

@@ -1,0 +1,151 @@
+"""A deploy profile's whole stack on this host's card: every service comes up, the learners'
+versions climb, and, with `deploy.mps`, every GPU process is a client of the run's MPS daemon
+(the actor workers with their SM cap), and the daemon quits on `down`.
+
+    python3 benchmarks/deploy_gpu.py --profile gpu --seconds 60
+
+It starts the supervisor detached, as `deploy/up --detach` does, but without `deploy/setup`'s
+venv, because the GPU machine has no network. The profile is copied with its league database,
+run folder and Zenoh port moved to a temp folder. The script waits until both learners have
+published version 3 (compiles done), then measures for `--seconds`: learned env-steps/s, updates,
+the actors' rollouts and the evaluator's rounds. It reads each service's environment from /proc
+and the daemon's server list, runs `down`, and prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from deploy.mps import MpsDaemon  # noqa: E402
+from deploy.profile import dump_toml, read_profile, resolve  # noqa: E402
+from pipeline import totals  # noqa: E402
+from services.common import keys  # noqa: E402
+from services.common.plumbing import query_status  # noqa: E402
+from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E402
+from tests.league_db.conftest import free_port  # noqa: E402
+
+MPS_KEYS = ("CUDA_MPS_PIPE_DIRECTORY", "CUDA_MPS_ACTIVE_THREAD_PERCENTAGE", "XLA_PYTHON_CLIENT_MEM_FRACTION")
+
+
+def environ(pid: int) -> dict[str, str]:
+    try:
+        raw = pathlib.Path(f"/proc/{pid}/environ").read_bytes()
+    except OSError:
+        return {}
+    pairs = (item.split(b"=", 1) for item in raw.split(b"\0") if b"=" in item)
+    return {k.decode(): v.decode(errors="replace") for k, v in pairs if k.decode() in MPS_KEYS}
+
+
+def children(pid: int) -> list[int]:
+    out = []
+    for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--profile", default="gpu")
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--warmup-timeout", type=float, default=600.0)
+    args = parser.parse_args()
+
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-deploy-gpu-"))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    mapping = read_profile(resolve(args.profile))
+    mapping.setdefault("deploy", {})["run_dir"] = str(tmp / "run")
+    mapping.setdefault("league_db", {}).update(db_url=f"sqlite:///{tmp}/league.sqlite", blob_dir=str(tmp / "blobs"),
+                                               endpoint=endpoint)
+    mapping.setdefault("zenoh", {})["connect"] = [endpoint]
+    for section, key, value in (("learner", "checkpoint_dir", "learner_{role}"), ("actor_pool", "state_dir", "actor_pool"),
+                                ("evaluator", "state_dir", "evaluator")):
+        mapping.setdefault(section, {})[key] = str(tmp / value)
+    profile = tmp / "profile.toml"
+    profile.write_text(dump_toml(mapping))
+    run = "deploy-gpu"
+    supervisor = [sys.executable, "-m", "deploy.supervisor"]
+    up = subprocess.run([*supervisor, "up", "--profile", str(profile), "--run", run, "--detach"], cwd=ROOT,
+                        capture_output=True, text=True, timeout=180)
+    print(up.stdout.strip(), up.stderr.strip()[-2000:], file=sys.stderr, flush=True)
+    result = {"profile": args.profile, "up_rc": up.returncode}
+    session = open_session(ZenohConfig(connect=(endpoint,)))
+    try:
+        if up.returncode != 0:
+            raise SystemExit(f"deploy up failed: {up.returncode}")
+        t_up, deadline = time.monotonic(), time.monotonic() + args.warmup_timeout
+        while True:
+            statuses = query_status(session, keys.status_any(run))
+            versions = totals(statuses)[4]
+            if len(versions) == 2 and min(versions.values()) >= 3:
+                break
+            if time.monotonic() > deadline:
+                raise SystemExit(f"the learners did not reach version 3 in {args.warmup_timeout} s: {versions}")
+            time.sleep(2.0)
+        result["warmup_s"] = round(time.monotonic() - t_up, 1)
+        first, t0 = statuses, time.monotonic()
+        time.sleep(args.seconds)
+        last, dt = query_status(session, keys.status_any(run)), time.monotonic() - t0
+        (l0, *_), (l1, _, _, lags, versions) = totals(first), totals(last)
+
+        def by_service(statuses, name, field):
+            return sum(s["counters"].get(field, 0) for s in statuses if s["service"] == name)
+
+        result.update({
+            "learned_env_steps_per_s": (l1 - l0) / 2 / dt,
+            "updates_per_learner": (by_service(last, "learner", "updates") - by_service(first, "learner", "updates")) / 2,
+            "actor_rollouts": by_service(last, "actor", "rollouts") - by_service(first, "actor", "rollouts"),
+            "evaluator_rounds": [s.get("round") for s in last if s["service"] == "evaluator"],
+            "versions": versions, "median_policy_lags": lags, "window_s": round(dt, 1),
+        })
+        state = json.loads((tmp / "run" / "run.json").read_text())
+        envs = {}
+        for name, s in state["services"].items():
+            if s["pid"]:
+                envs[name] = environ(s["pid"])
+                if name == "actor_pool":
+                    envs.update({f"actor_worker_{i}": environ(c) for i, c in enumerate(children(s["pid"]))})
+        result["service_env"] = envs
+        result["restarts"] = {name: s["restarts"] for name, s in state["services"].items()}
+        if state.get("mps"):
+            daemon = MpsDaemon(pathlib.Path(state["mps"]["root"]))
+            servers = daemon._control(command="get_server_list", timeout_s=10)
+            result["mps_server_list"] = servers.stdout.decode().split()
+        try:  # under MPS the card lists the MPS server, not the services
+            apps = subprocess.run(["nvidia-smi", "--query-compute-apps=pid,process_name,used_memory",
+                                   "--format=csv,noheader"], capture_output=True, text=True, timeout=30)
+            result["compute_apps"] = apps.stdout.strip().splitlines()
+        except FileNotFoundError:
+            result["compute_apps"] = None
+    finally:
+        session.close()
+        down = subprocess.run([*supervisor, "down", "--profile", str(profile), "--run", run], cwd=ROOT,
+                              capture_output=True, text=True, timeout=300)
+        result["down_rc"] = down.returncode
+        state = json.loads((tmp / "run" / "run.json").read_text()) if (tmp / "run" / "run.json").is_file() else {}
+        if state.get("mps"):
+            result["mps_running_after_down"] = MpsDaemon(pathlib.Path(state["mps"]["root"])).running()
+            result["mps_pipe_after_down"] = sorted(os.listdir(state["mps"]["pipe_directory"]))
+        log = tmp / "run" / "logs" / "supervisor.log"
+        if log.is_file():
+            result["supervisor_log_tail"] = log.read_text()[-1500:].splitlines()
+        print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -73,8 +73,8 @@ def main():
     mapping.setdefault("league_db", {}).update(db_url=f"sqlite:///{tmp}/league.sqlite", blob_dir=str(tmp / "blobs"),
                                                endpoint=endpoint)
     mapping.setdefault("zenoh", {})["connect"] = [endpoint]
-    for section, key, value in (("learner", "checkpoint_dir", "learner_{role}"), ("actor_pool", "state_dir", "actor_pool"),
-                                ("evaluator", "state_dir", "evaluator")):
+    for section, key, value in (("learner", "checkpoint_dir", "learner_{role}"),
+                                ("actor_pool", "state_dir", "actor_pool"), ("evaluator", "state_dir", "evaluator")):
         mapping.setdefault(section, {})[key] = str(tmp / value)
     profile = tmp / "profile.toml"
     profile.write_text(dump_toml(mapping))
@@ -108,7 +108,8 @@ def main():
 
         result.update({
             "learned_env_steps_per_s": (l1 - l0) / 2 / dt,
-            "updates_per_learner": (by_service(last, "learner", "updates") - by_service(first, "learner", "updates")) / 2,
+            "updates_per_learner":
+                (by_service(last, "learner", "updates") - by_service(first, "learner", "updates")) / 2,
             "actor_rollouts": by_service(last, "actor", "rollouts") - by_service(first, "actor", "rollouts"),
             "evaluator_rounds": [s.get("round") for s in last if s["service"] == "evaluator"],
             "versions": versions, "median_policy_lags": lags, "window_s": round(dt, 1),

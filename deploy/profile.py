@@ -18,6 +18,7 @@ import pathlib
 import sys
 import tempfile
 import tomllib
+import typing
 
 from services.common.config import ConfigError, RunSection, from_mapping, load_toml
 
@@ -32,25 +33,34 @@ def _kind(service: str) -> str:
     return "learner" if service.startswith("learner_") else service
 
 
+class _PerKind:
+    """One number per service kind, each checked against `bounds`; `of(service)` reads the
+    service's kind (both learners share `learner`)."""
+
+    bounds: typing.ClassVar[tuple[float, float, str]]  # low, high, the TOML key in errors
+
+    def __post_init__(self):
+        low, high, key = self.bounds
+        for field in dataclasses.fields(self):
+            if not low <= getattr(self, field.name) <= high:
+                raise ValueError(f"{key}.{field.name} must be in {low}..{high}")
+
+    def of(self, service: str):
+        return getattr(self, _kind(service))
+
+
 @dataclasses.dataclass(frozen=True)
-class MemoryFractions:
+class MemoryFractions(_PerKind):
     """XLA_PYTHON_CLIENT_MEM_FRACTION per service kind (0: JAX's default); the two learners
     share `learner`, the actor pool's workers inherit `actor_pool` (each worker gets it)."""
 
+    bounds = (0.0, 1.0, "memory_fraction")
     league_db: float = 0.0
     router: float = 0.0
     learner: float = 0.0
     actor_pool: float = 0.0
     evaluator: float = 0.0
     dashboard: float = 0.0
-
-    def __post_init__(self):
-        for field in dataclasses.fields(self):
-            if not 0.0 <= getattr(self, field.name) <= 1.0:
-                raise ValueError(f"memory_fraction.{field.name} must be in [0, 1]")
-
-    def of(self, service: str) -> float:
-        return getattr(self, _kind(service))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,25 +83,18 @@ class Devices:
 
 
 @dataclasses.dataclass(frozen=True)
-class MpsThreads:
+class MpsThreads(_PerKind):
     """CUDA_MPS_ACTIVE_THREAD_PERCENTAGE per service kind under deploy.mps (0: no cap): the share
     of the card's SMs that kind's processes may use. The actor pool's workers inherit it. Capping
     the actors leaves SMs free for the learners' short updates (RESULTS.md, issue 5)."""
 
+    bounds = (0, 100, "mps_thread_percentage")
     league_db: int = 0
     router: int = 0
     learner: int = 0
     actor_pool: int = 0
     evaluator: int = 0
     dashboard: int = 0
-
-    def __post_init__(self):
-        for field in dataclasses.fields(self):
-            if not 0 <= getattr(self, field.name) <= 100:
-                raise ValueError(f"mps_thread_percentage.{field.name} must be in 0..100 (0: no cap)")
-
-    def of(self, service: str) -> int:
-        return getattr(self, _kind(service))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,7 +35,8 @@ def test_every_shipped_profile_validates(name):
     ('[estimator]\nminibatchez = 2\n', "estimator.'minibatchez'"),
     ('[deploy]\nmps = true\n', "deploy.mps needs deploy.platform = gpu"),
     ('[deploy]\nplatform = "gpu"\n[deploy.mps_thread_percentage]\nactor_pool = 80\n', "needs deploy.mps = true"),
-    ('[deploy]\nplatform = "gpu"\nmps = true\n[deploy.mps_thread_percentage]\nactor_pool = 120\n', "0..100"),
+    ('[deploy]\nplatform = "gpu"\nmps = true\n[deploy.mps_thread_percentage]\nactor_pool = 120\n',
+     "mps_thread_percentage.actor_pool must be in 0..100"),
 ])
 def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
     path = tmp_path / "p.toml"

@@ -6,12 +6,13 @@ profile's services in order, the hub (league_db, the Zenoh router) first, each a
 them: a process that exits is restarted after a backoff (doubling from backoff_initial_s to
 backoff_max_s while it keeps dying young) and its restarts are counted. The run file
 `<run_dir>/run.json` (written atomically on every change) holds the supervisor's pid, the
-endpoints, and each service's pid, state, restarts and last exit. With `deploy.mps` the
-supervisor starts CUDA's MPS control daemon (deploy/mps.py) in `<run_dir>/mps` before the
-services and quits it after them; `down` quits it too when the supervisor had to be killed. SIGTERM or SIGINT stops the
+endpoints, and each service's pid, state, restarts and last exit. SIGTERM or SIGINT stops the
 services in reverse order (SIGTERM, then SIGKILL after stop_timeout_s), so Zenoh sessions close
-and files are finished. `up` on a run that exists resumes it: every service picks up its own
-state (league_db its database, the learners their checkpoints, the evaluator its round).
+and files are finished. With `deploy.mps` the supervisor starts CUDA's MPS control daemon
+(deploy/mps.py) in `<run_dir>/mps` before the services and quits it after them; `down` quits it
+too when the supervisor had been killed. `up` on a run that exists resumes it: every service
+picks up its own state (league_db its database, the learners their checkpoints, the evaluator
+its round).
 
 A small supervisor of our own rather than supervisord: the process list, per-process
 environment (platform, memory fraction, visible cards) and restart counts come from the typed

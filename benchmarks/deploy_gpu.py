@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from deploy.mps import MpsDaemon  # noqa: E402
 from deploy.profile import dump_toml, read_profile, resolve  # noqa: E402
-from pipeline import totals  # noqa: E402
+from pipeline import counters, totals  # noqa: E402
 from services.common import keys  # noqa: E402
 from services.common.plumbing import query_status  # noqa: E402
 from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E402
@@ -102,15 +102,12 @@ def main():
         time.sleep(args.seconds)
         last, dt = query_status(session, keys.status_any(run)), time.monotonic() - t0
         (l0, *_), (l1, _, _, lags, versions) = totals(first), totals(last)
-
-        def by_service(statuses, name, field):
-            return sum(s["counters"].get(field, 0) for s in statuses if s["service"] == name)
-
+        c0, c1 = counters(first), counters(last)
+        window = {k: v - c0.get(k, 0) for k, v in c1.items()}
         result.update({
             "learned_env_steps_per_s": (l1 - l0) / 2 / dt,
-            "updates_per_learner":
-                (by_service(last, "learner", "updates") - by_service(first, "learner", "updates")) / 2,
-            "actor_rollouts": by_service(last, "actor", "rollouts") - by_service(first, "actor", "rollouts"),
+            "updates_per_learner": (window.get("predator/updates", 0) + window.get("prey/updates", 0)) / 2,
+            "actor_rollouts": window.get("actors/rollouts", 0),
             "evaluator_rounds": [s.get("round") for s in last if s["service"] == "evaluator"],
             "versions": versions, "median_policy_lags": lags, "window_s": round(dt, 1),
         })
@@ -124,9 +121,7 @@ def main():
         result["service_env"] = envs
         result["restarts"] = {name: s["restarts"] for name, s in state["services"].items()}
         if state.get("mps"):
-            daemon = MpsDaemon(pathlib.Path(state["mps"]["root"]))
-            servers = daemon._control(command="get_server_list", timeout_s=10)
-            result["mps_server_list"] = servers.stdout.decode().split()
+            result["mps_server_list"] = MpsDaemon(pathlib.Path(state["mps"]["root"])).server_list()
         try:  # under MPS the card lists the MPS server, not the services
             apps = subprocess.run(["nvidia-smi", "--query-compute-apps=pid,process_name,used_memory",
                                    "--format=csv,noheader"], capture_output=True, text=True, timeout=30)

@@ -68,14 +68,19 @@ class MpsDaemon:
         return subprocess.run([binary, *args], input=None if command is None else (command + "\n").encode(),
                               env=dict(os.environ, **self.env()), capture_output=True, timeout=timeout_s)
 
-    def running(self) -> bool:
-        """Whether a daemon answers on this pipe (a short query; a missing or stale one does not)."""
+    def server_list(self) -> list[str] | None:
+        """The pids of the daemon's MPS servers, or None when no daemon answers on this pipe (a
+        short query; a missing or stale socket does not answer)."""
         if not (self.pipe_directory / "control").exists():
-            return False
+            return None
         try:
-            return self._control(command="get_server_list", timeout_s=10.0).returncode == 0
+            done = self._control(command="get_server_list", timeout_s=10.0)
         except subprocess.TimeoutExpired:
-            return False
+            return None
+        return done.stdout.decode(errors="replace").split() if done.returncode == 0 else None
+
+    def running(self) -> bool:
+        return self.server_list() is not None
 
     def start(self, timeout_s: float = 20.0) -> None:
         for folder in (self.pipe_directory, self.log_directory):

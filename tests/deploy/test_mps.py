@@ -49,6 +49,7 @@ def test_the_daemon_starts_answers_quits_and_a_left_behind_one_is_replaced(tmp_p
     assert not daemon.running() and daemon.stop() is None  # nothing to quit yet
     daemon.start()
     assert daemon.running() and calls(fake_tools)[0] == "-d"
+    assert daemon.server_list() == [(daemon.pipe_directory / "fake-daemon.pid").read_text()]
     # A supervisor killed without quitting left this one running: the next start quits it first.
     MpsDaemon(tmp_path / "mps").start()
     assert calls(fake_tools)[-3:] == ["quit", "-d", "get_server_list"] and daemon.running()

@@ -1,6 +1,6 @@
 """How a fused run's latest checkpoint pair plays: one whole episode per lane from a fresh reset.
 
-    python3 benchmarks/checkpoint_outcomes.py runs/fused_gpu_full_vision --num-envs 64 --rounds 4
+    python3 benchmarks/checkpoint_outcomes.py runs/fused_gpu_full_vision --num-envs 64 --rounds 4 [--iteration N]
 
 The trainer's logged failure rate is over the episodes that ended in one logged rollout. Right
 after a (re)start no lane can have timed out yet (an episode is 1000 steps, a rollout 32), so
@@ -9,7 +9,8 @@ lanes that timed out together end together, and one logged rollout may or may no
 burst. Here every lane plays exactly one episode to its end, so the rates are over whole
 episodes. Actions are sampled as in training (--deterministic for the mean action), the terrain
 is the checkpoint's curriculum level cap (or --level), the config is the checkpoint's own.
-Prints the outcome counts and rates with their binomial standard errors; --json keeps them.
+Prints the outcome counts, the rates with their binomial standard errors and 95% Wilson
+intervals, and each role's mean planar speed over the episodes; --json keeps them.
 """
 
 from __future__ import annotations
@@ -25,9 +26,20 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
+def wilson_interval(hits: int, total: int, z: float = 1.959964) -> tuple[float, float]:
+    """The 95% Wilson score interval of a binomial rate (sound near 0 and 1, unlike p +- 2 SE)."""
+    if not total:
+        return float("nan"), float("nan")
+    p = hits / total
+    centre = (p + z * z / (2 * total)) / (1 + z * z / total)
+    half = z * math.sqrt(p * (1 - p) / total + z * z / (4 * total * total)) / (1 + z * z / total)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def rate(hits: int, total: int) -> dict:
     p = hits / total if total else float("nan")
-    return {"rate": p, "stderr": math.sqrt(p * (1 - p) / total) if total else float("nan"), "n": total}
+    return {"rate": p, "stderr": math.sqrt(p * (1 - p) / total) if total else float("nan"), "n": total,
+            "hits": hits, "ci95": list(wilson_interval(hits, total))}
 
 
 def main(argv=None):
@@ -36,6 +48,7 @@ def main(argv=None):
     parser.add_argument("--num-envs", type=int, default=64, help="lanes per round")
     parser.add_argument("--rounds", type=int, default=1, help="fresh resets, one episode per lane each")
     parser.add_argument("--level", type=int, default=None, help="terrain level cap (default: the checkpoint's)")
+    parser.add_argument("--iteration", type=int, default=None, help="this iteration's checkpoint pair (default: the latest)")
     parser.add_argument("--deterministic", action="store_true", help="the policies' mean actions")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None)
@@ -55,9 +68,14 @@ def main(argv=None):
     from sim.scene import ROLES
 
     run_dir = pathlib.Path(args.run_dir)
-    last = checkpoint.latest(run_dir / "checkpoints", "iter-*.prey.ckpt")
+    if args.iteration is None:
+        last = checkpoint.latest(run_dir / "checkpoints", "iter-*.prey.ckpt")
+    else:
+        last = run_dir / "checkpoints" / f"iter-{args.iteration:08d}.prey.ckpt"
+        last = last if last.is_file() else None
     if last is None:
-        raise SystemExit(f"no checkpoint pair in {run_dir / 'checkpoints'}")
+        raise SystemExit(f"no checkpoint pair{'' if args.iteration is None else f' of iteration {args.iteration}'} "
+                         f"in {run_dir / 'checkpoints'}")
     metadata = checkpoint.metadata_of(last)
     mapping = metadata["config"]
     mapping["train"] = dict(mapping["train"], num_envs=args.num_envs, run_dir=str(run_dir))
@@ -67,7 +85,7 @@ def main(argv=None):
     try:
         cfg = config_lib.from_mapping(FusedConfig, mapping)
         trainer = FusedTrainer(cfg)
-        learners, metadata = trainer.restore(jax.random.PRNGKey(0))
+        learners, metadata = trainer.restore(jax.random.PRNGKey(0), args.iteration)
     except (config_lib.ConfigError, checkpoint.CheckpointError) as err:
         raise SystemExit(f"{last}: {err}") from None
     levels = trainer.env.terrain.num_levels
@@ -79,12 +97,12 @@ def main(argv=None):
     run = jax.jit(make_match_runner(trainer.env, trainer.networks, groups=1, deterministic=args.deterministic))
 
     counts = {o.name.lower(): 0 for o in Outcome if o != Outcome.NONE}
-    unfinished, lengths = 0, []
+    unfinished, lengths, speed_sums = 0, [], np.zeros(len(ROLES))
     key = jax.random.PRNGKey(args.seed)
     start = time.perf_counter()
     for r in range(args.rounds):
         key, k_reset, k_run = jax.random.split(key, 3)
-        state = trainer.env.reset(k_reset, level_cap=level)
+        state = trainer.env.reset(k_reset, level_cap=level, random_start=False)
         _, res = run(params, state, k_run)
         res = jax.device_get(res)
         finished = np.asarray(res.finished)
@@ -93,6 +111,7 @@ def main(argv=None):
             if o != Outcome.NONE:
                 counts[o.name.lower()] += int(((np.asarray(res.outcome) == o) & finished).sum())
         lengths.extend(np.asarray(res.length)[finished].tolist())
+        speed_sums += np.asarray(res.planar_speed_sum)[finished].sum(0)
         print(f"round {r + 1}/{args.rounds}: {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
 
     count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
@@ -103,6 +122,8 @@ def main(argv=None):
         "counts": counts, "mean_length_steps": float(np.mean(lengths)) if lengths else float("nan"),
         "locomotion_failure": rate(count(FALLS), episodes),
         "prey_win": rate(count(PREY_WINS), decided),
+        # Per-step means over every step of the finished episodes.
+        "planar_speed_mps": {role: float(speed_sums[i] / max(sum(lengths), 1)) for i, role in enumerate(ROLES)},
         "seconds": time.perf_counter() - start,
     }
     print(f"{last.name}: {cfg.env.obs} on {cfg.env.terrain} level cap {level}, {episodes} episodes "
@@ -110,7 +131,8 @@ def main(argv=None):
     print("  outcomes: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     for name in ("locomotion_failure", "prey_win"):
         r = result[name]
-        print(f"  {name}: {r['rate']:.3f} ± {r['stderr']:.3f} (of {r['n']})")
+        print(f"  {name}: {r['rate']:.3f} ± {r['stderr']:.3f} (of {r['n']}; 95% {r['ci95'][0]:.3f}-{r['ci95'][1]:.3f})")
+    print("  mean planar speed: " + ", ".join(f"{k} {v:.2f} m/s" for k, v in result["planar_speed_mps"].items()))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(result, indent=1))
     return 0

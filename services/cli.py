@@ -168,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     fused.add_argument("--run-dir")
     fused.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in run_dir")
     fused.add_argument("--no-progress", action="store_true", help="no live progress line")
+    fused.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                       help="override one profile key, e.g. --set env.reward.prey.survival=100 (repeatable)")
     fused.set_defaults(handler=_train_fused)
 
     service = sub.add_parser("service", help="run one service process")

@@ -4,7 +4,7 @@ Functional and brax-like: `reset(key, spawn=None) -> State` and `step(State, act
 are pure, jitted and batched over `num_envs`; the per-env logic is written for one env and
 vmapped. Physics runs at 200 Hz with 4 substeps per 50 Hz policy step; each robot's 12-d action
 in [-1, 1] becomes PD joint targets `default_pose + action_scale * a`, clipped to the joint
-ranges.
+ranges, and the joint drives (sim/actuators.py) turn them into torques every substep.
 
 Finished envs are reset inside `step`: the returned state already holds the new episode's
 physics and observations, while `done`, `outcome`, `reward` and `info["final_critic_obs"]`
@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sim import estimator, geometry, lidar, observations, rewards
+from sim.actuators import JointDrive
+from sim.game_config import ActuatorConfig
 from sim.mjx_import import mjx
 from sim.mjx_import import support as mjx_support
 from sim.outcome import PRIORITY, TERMINATED, TRUNCATED, Outcome
@@ -63,11 +65,25 @@ class EnvConfig:
     """T_max: TIMEOUT after this many policy steps (20 s)."""
     capture_radius_m: float = 0.55
     """CAUGHT when the planar base-to-base distance drops below this (§3.2)."""
-    action_scale_rad: float = 0.25
-    """Joint target = standing pose + action_scale_rad * action."""
+    actuators: ActuatorConfig = ActuatorConfig()
+    """The joint drives: gains, torque limits, DC motor line, action scale and clip
+    (sim/game_config.py, sim/actuators.py)."""
     spawn_min_separation_m: float = 2.0
+    spawn_max_separation_m: float | None = None
+    """Flat arena: the prey spawns between the min and max planar distance from the predator
+    (None: anywhere in the arena at least the min away)."""
     spawn_wall_margin_m: float = 1.0
     """Spawns keep this far from the walls."""
+    collision_termination: bool = False
+    """The paper's invalid collision (§3.5, part of its Table 2 failure rate): a robot whose trunk
+    or a calf touches a wall or a terrain obstacle with more than collision_force_n ends the
+    episode as that robot's fall (PRED_FELL / PREY_FELL, with its fall penalty)."""
+    collision_force_n: float = 1.0
+    random_episode_start: bool = False
+    """At `reset` each env's first episode starts at a uniformly random step in [0, T_max), as
+    legged_gym does, so that the first timeouts do not all land in one rollout. Only the first
+    episode after a reset; the evaluator and `benchmarks/checkpoint_outcomes.py` reset with
+    whole episodes (`reset(..., random_start=False)`)."""
     fall_gravity_xy: float = 0.7
     """eq. 16 threshold on |g_x| and |g_y| of the body-frame gravity (about 44 deg of tilt)."""
     fall_min_height_m: float = 0.12
@@ -80,6 +96,37 @@ class EnvConfig:
     """The vision variants' opponent-state estimator (sim/estimator.py): its GRU memory rides
     in the env state (info["memory"]) and is zeroed at every auto-reset."""
     reward: rewards.RewardConfig = rewards.RewardConfig()
+    """[env.reward]: instinct parameters and every term's weight, per role (sim/game_config.py)."""
+
+    def __post_init__(self):
+        if self.episode_steps < 1:
+            raise ValueError(f"episode_steps must be >= 1, got {self.episode_steps}")
+        if not self.capture_radius_m > 0 or not self.collision_force_n > 0:
+            raise ValueError("capture_radius_m and collision_force_n must be positive")
+        if self.spawn_min_separation_m < 0 or self.spawn_wall_margin_m < 0:
+            raise ValueError("spawn_min_separation_m and spawn_wall_margin_m must be >= 0")
+        if self.spawn_max_separation_m is not None:
+            if self.spawn_max_separation_m < max(self.spawn_min_separation_m, self.capture_radius_m):
+                raise ValueError(
+                    f"spawn_max_separation_m {self.spawn_max_separation_m} must be at least "
+                    f"spawn_min_separation_m {self.spawn_min_separation_m} and the capture radius")
+            if self.terrain != "flat":
+                raise ValueError("spawn_max_separation_m applies to the flat terrain only (the constrained "
+                                 "family draws spawns from its layout bank)")
+        inner = self.arena.half_size_m - self.spawn_wall_margin_m
+        if inner <= 0:
+            raise ValueError(f"arena.half_size_m {self.arena.half_size_m} leaves no room inside "
+                             f"spawn_wall_margin_m {self.spawn_wall_margin_m}")
+        if self.spawn_min_separation_m > 2 * np.sqrt(2) * inner:
+            raise ValueError(f"spawn_min_separation_m {self.spawn_min_separation_m} does not fit the arena")
+
+    @property
+    def sim_version(self) -> str:
+        """The game's name in results: SIM_VERSION plus a hash of this config."""
+        from sim import SIM_VERSION
+        from sim.game_config import game_version
+
+        return game_version(SIM_VERSION, self)
 
 
 class RobotState(NamedTuple):
@@ -165,8 +212,15 @@ class PredatorPreyEnv:
         self.action_size = NUM_JOINTS
         self._qpos_home = jnp.asarray(home_qpos(self.mj_model, self.ids), dtype=jnp.float32)
         self._data_template = mjx.make_data(self.model)
-        self._joint_low = jnp.asarray(self.ids.joint_range[:, 0])
-        self._joint_high = jnp.asarray(self.ids.joint_range[:, 1])
+        self.drive = JointDrive(config.actuators, self.ids.joint_range[:, 0], self.ids.joint_range[:, 1])
+        both = (self.ids.predator, self.ids.prey)
+        self._joint_qpos = np.stack([r.joint_qpos for r in both])  # [2, 12]
+        self._joint_qvel = np.stack([r.joint_qvel for r in both])
+        self._actuators = np.stack([r.actuators for r in both])
+        obstacle = np.zeros(self.mj_model.ngeom, bool)
+        obstacle[self.ids.wall_geoms] = True
+        obstacle[[g for g in range(self.mj_model.ngeom) if self.mj_model.geom(g).name.startswith("terrain/box_")]] = True
+        self._obstacle_geoms = jnp.asarray(obstacle)
         self._contact_dims = sorted(set(np.asarray(self._data_template._impl.contact.dim).tolist()))
         angles = np.arange(config.observation.wall_rays) * 2 * np.pi / config.observation.wall_rays
         self._wall_ray_dirs = jnp.asarray(np.stack([np.cos(angles), np.sin(angles)], -1), jnp.float32)
@@ -183,7 +237,7 @@ class PredatorPreyEnv:
             }
             planes = [self.ids.floor_geom, *self.ids.wall_geoms]
             self.lidar = lidar.Lidar(config.lidar, self.mj_model, planes, opponent)
-        self.reset = jax.jit(self._reset)
+        self.reset = jax.jit(self._reset, static_argnames=("random_start",))
         self.step = jax.jit(self._step)
 
     # --- spawning -------------------------------------------------------------------------
@@ -263,11 +317,19 @@ class PredatorPreyEnv:
 
     # --- contacts -------------------------------------------------------------------------
 
+    def _penalized_geoms(self, role):
+        """The geoms of Appendix B's collision penalty, as 5 index groups: the trunk (with its
+        terrain proxy spheres) and the 4 calves."""
+        r = self.ids.robot(role)
+        return [np.array([r.trunk_geom, *r.trunk_proxy_geoms]), *[np.array([g]) for g in r.calf_geoms]]
+
     def _geom_contact_forces(self, model, data):
-        """Per-geom summed contact normal and tangential force [N] -> ([ngeom], [ngeom])."""
+        """Per-geom summed contact normal and tangential force [N], and the part of the normal
+        force that walls and terrain obstacles exert -> ([ngeom], [ngeom], [ngeom])."""
         ngeom = self.mj_model.ngeom
         normal = jnp.zeros(ngeom)
         tangential = jnp.zeros(ngeom)
+        obstacle = jnp.zeros(ngeom)
         contact = data._impl.contact
         for dim in self._contact_dims:
             force, idx = mjx_support.contact_force_dim(model, data, dim)
@@ -278,7 +340,9 @@ class PredatorPreyEnv:
             for side in (0, 1):
                 normal = normal.at[geom[:, side]].add(fn)
                 tangential = tangential.at[geom[:, side]].add(ft)
-        return normal, tangential
+                from_obstacle = self._obstacle_geoms[geom[:, 1 - side]]
+                obstacle = obstacle.at[geom[:, side]].add(jnp.where(from_obstacle, fn, 0.0))
+        return normal, tangential, obstacle
 
     # --- reset ----------------------------------------------------------------------------
 
@@ -293,16 +357,16 @@ class PredatorPreyEnv:
         }
         return qpos, qvel, robots, histories
 
-    def _reset_one(self, key, spawn, level_cap, layout=None):
+    def _reset_one(self, key, spawn, level_cap, layout=None, start_step=0):
         key, layout_key, spawn_key = jax.random.split(key, 3)
         if layout is None:
             layout = self.terrain.sample_layout(layout_key, level_cap)
         if spawn is None:
             spawn = self.terrain.sample_spawn(spawn_key, layout)
         qpos, qvel, robots, histories = self._episode_start(spawn, layout)
-        data = self._data_template.replace(qpos=qpos, qvel=qvel, ctrl=self._home_ctrl())
+        data = self._data_template.replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros(self.mj_model.nu))
         data = mjx.kinematics(self.terrain.apply(self.model, layout), data)
-        step = jnp.zeros((), jnp.int32)
+        step = jnp.asarray(start_step, jnp.int32)
         no_contact = {role: jnp.zeros(4) for role in ROLES}
         obs = self._observe(robots, histories, step, no_contact, layout)
         obs = self._with_vision(obs, data, layout)
@@ -327,19 +391,13 @@ class PredatorPreyEnv:
         metrics = self._zero_metrics()
         return State(data, obs, reward, jnp.zeros(()), jnp.zeros((), jnp.int32), metrics, info)
 
-    def _home_ctrl(self):
-        ctrl = jnp.zeros(self.mj_model.nu)
-        for role in ROLES:
-            ctrl = ctrl.at[self.ids.robot(role).actuators].set(DEFAULT_JOINT_POS)
-        return ctrl
-
     def _zero_metrics(self):
         shapes = jax.eval_shape(self._metrics_shape_probe)
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     def _metrics_shape_probe(self):
         x = rewards.RewardInputs(
-            *([jnp.zeros(3)] * 3), *([jnp.zeros(12)] * 7), jnp.zeros(5), jnp.zeros(4), jnp.zeros(4),
+            *([jnp.zeros(3)] * 3), *([jnp.zeros(12)] * 7), jnp.zeros(5), jnp.zeros(5), jnp.zeros(4), jnp.zeros(4),
             jnp.zeros(()), *([jnp.zeros((), bool)] * 4), jnp.zeros(()), self.ctrl_dt_s,
         )
         metrics = {}
@@ -356,19 +414,27 @@ class PredatorPreyEnv:
             "at_level_cap": z,
             "planar_speed/predator": z,
             "planar_speed/prey": z,
+            "collided/predator": z,
+            "collided/prey": z,
             "episode_length": jnp.zeros((), jnp.int32),
         }
 
-    def _reset(self, key, spawn=None, level_cap=None, layout=None):
+    def _reset(self, key, spawn=None, level_cap=None, layout=None, random_start=None):
         """Batched reset: one PRNG key -> State with num_envs fresh episodes.
 
         spawn optionally fixes {"predator": (x, y, yaw), "prey": (x, y, yaw)}, each of shape
         [3] (all envs) or [num_envs, 3]. level_cap (scalar or [num_envs]) is the highest
         terrain difficulty level a reset may draw; default: the config's difficulty. layout
         optionally fixes the first episode's terrain layout (one env's layout, or batched over
-        envs; e.g. `terrain.custom_layout(...)`); later episodes draw theirs.
+        envs; e.g. `terrain.custom_layout(...)`); later episodes draw theirs. random_start
+        (default: the config's random_episode_start) starts each first episode at a random
+        step; pass False for whole episodes.
         """
         keys = jax.random.split(key, self.num_envs)
+        if self.config.random_episode_start if random_start is None else random_start:
+            start = jax.random.randint(jax.random.fold_in(key, 1), (self.num_envs,), 0, self.config.episode_steps)
+        else:
+            start = jnp.zeros((self.num_envs,), jnp.int32)
         cap = self.initial_level if level_cap is None else level_cap
         cap = jnp.broadcast_to(jnp.asarray(cap, jnp.int32), (self.num_envs,))
         if spawn is not None:
@@ -381,7 +447,7 @@ class PredatorPreyEnv:
             layout = jax.tree_util.tree_map(
                 lambda x, s: jnp.broadcast_to(jnp.asarray(x, s.dtype), (self.num_envs, *s.shape)), layout, single
             )
-        return jax.vmap(self._reset_one)(keys, spawn, cap, layout)
+        return jax.vmap(self._reset_one)(keys, spawn, cap, layout, start)
 
     def set_level_cap(self, state: State, level_cap) -> State:
         """The state with a new terrain level cap (scalar or [num_envs]); each env draws its
@@ -403,33 +469,39 @@ class PredatorPreyEnv:
     def _step_one(self, state: State, actions):
         cfg = self.config
         info = state.info
-        ctrl = state.data.ctrl
-        clipped_actions = {}
-        for role in ROLES:
-            a = jnp.clip(actions[role], -1.0, 1.0)
-            clipped_actions[role] = a
-            target = jnp.clip(DEFAULT_JOINT_POS + cfg.action_scale_rad * a, self._joint_low, self._joint_high)
-            ctrl = ctrl.at[self.ids.robot(role).actuators].set(target)
-        data = state.data.replace(ctrl=ctrl)
+        clipped_actions = {role: self.drive.clip_action(actions[role]) for role in ROLES}
+        target = jnp.stack([self.drive.target(clipped_actions[role]) for role in ROLES])  # [2, 12]
         layout = info["layout"]
         model = self.terrain.apply(self.model, layout)
 
         def substep(d, _):
+            # The PD law runs at the physics rate, on each substep's own joint state.
+            torque = self.drive.torque(target, d.qpos[self._joint_qpos], d.qvel[self._joint_qvel])
+            d = d.replace(ctrl=d.ctrl.at[self._actuators].set(torque))
             return mjx.step(model, d), None
 
-        data, _ = jax.lax.scan(substep, data, None, length=cfg.substeps)
+        data, _ = jax.lax.scan(substep, state.data, None, length=cfg.substeps)
 
         robots = {role: _robot_state(data.qpos, data.qvel, self.ids.robot(role)) for role in ROLES}
         step = info["step"] + 1
         distance = planar_distance(robots["predator"], robots["prey"])
         gap_rate = (distance - info["prev_distance"]) / self.ctrl_dt_s
+        normal, tangential, obstacle_normal = self._geom_contact_forces(model, data)
+        penalized = {role: self._penalized_geoms(role) for role in ROLES}
+        collided = {
+            role: jnp.any(jnp.stack([obstacle_normal[g].sum() for g in penalized[role]]) > cfg.collision_force_n)
+            for role in ROLES
+        }
+        fell = {role: self._fell(robots[role], layout) for role in ROLES}
+        if cfg.collision_termination:
+            fell = {role: fell[role] | collided[role] for role in ROLES}
 
         # --- outcome ---
         events = {
             Outcome.CAUGHT: distance < cfg.capture_radius_m,
             Outcome.SAFE_ZONE: self.terrain.in_safe_zone(layout, robots["prey"].pos[:2]),
-            Outcome.PRED_FELL: self._fell(robots["predator"], layout),
-            Outcome.PREY_FELL: self._fell(robots["prey"], layout),
+            Outcome.PRED_FELL: fell["predator"],
+            Outcome.PREY_FELL: fell["prey"],
             Outcome.TIMEOUT: step >= cfg.episode_steps,
         }
         outcome = jnp.asarray(Outcome.NONE, jnp.int32)
@@ -440,7 +512,6 @@ class PredatorPreyEnv:
         done = terminated | truncated
 
         # --- rewards ---
-        normal, tangential = self._geom_contact_forces(model, data)
         foot_normal = {}
         reward, metrics = {}, {}
         time_to_go = (cfg.episode_steps - info["step"]) / cfg.episode_steps
@@ -460,20 +531,22 @@ class PredatorPreyEnv:
                 prev_action=info["prev_action"][role],
                 torque=torque,
                 prev_torque=info["prev_torque"][role],
-                penalized_contact_force=normal[jnp.concatenate([jnp.array([r.trunk_geom]), r.calf_geoms])],
+                penalized_contact_force=jnp.stack([normal[g].sum() for g in penalized[role]]),
+                obstacle_contact_force=jnp.stack([obstacle_normal[g].sum() for g in penalized[role]]),
                 foot_force_normal=foot_normal[role],
                 foot_force_tangential=tangential[r.foot_geoms],
                 gap_rate=gap_rate,
                 caught=outcome == Outcome.CAUGHT,
                 safe_zone=outcome == Outcome.SAFE_ZONE,
                 timeout=outcome == Outcome.TIMEOUT,
-                fell=events[Outcome.PRED_FELL if role == "predator" else Outcome.PREY_FELL],
+                fell=fell[role],
                 time_to_go=time_to_go,
                 ctrl_dt_s=self.ctrl_dt_s,
             )
             reward[role], role_metrics = rewards.role_rewards(role, x, cfg.reward)
             metrics.update(role_metrics)
             metrics[f"planar_speed/{role}"] = jnp.linalg.norm(me.lin_vel_world[:2])
+            metrics[f"collided/{role}"] = collided[role].astype(jnp.float32)
 
         # --- observations of the state this step reached (kept for bootstrapping) ---
         histories = {
@@ -496,7 +569,7 @@ class PredatorPreyEnv:
         data = data.replace(
             qpos=pick(qpos0, data.qpos),
             qvel=pick(qvel0, data.qvel),
-            ctrl=pick(self._home_ctrl(), data.ctrl),
+            ctrl=pick(jnp.zeros_like(data.ctrl), data.ctrl),
             qacc_warmstart=pick(jnp.zeros_like(data.qacc_warmstart), data.qacc_warmstart),
             time=pick(jnp.zeros_like(data.time), data.time),
         )

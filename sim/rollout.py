@@ -24,6 +24,11 @@ from sim.env import PredatorPreyEnv, State
 from sim.networks import VALUE_HEADS, PolicyNetworks
 from sim.scene import ROLES
 
+# Env metrics a trajectory keeps as per-step means over its envs ([T] each): every weighted
+# reward term (`reward/<role>/<group>/<term>`, the non-negative clip's correction) and
+# `collided/<role>`.
+SUMMED_METRICS = ("reward/", "collided/")
+
 
 @flax.struct.dataclass
 class RoleTrajectory:
@@ -44,7 +49,7 @@ class Trajectory:
     terminated: jax.Array  # [T, B] float
     truncated: jax.Array  # [T, B] float
     outcome: jax.Array  # [T, B] int32 (Outcome code where an episode ended)
-    metrics: dict[str, jax.Array]  # [T, B] each: planar speeds, distance
+    metrics: dict[str, jax.Array]  # [T, B] each: planar speeds, distance; [T] for SUMMED_METRICS
     # Vision variants: per role lidar [T, B, K], visible [T, B], target [T, B, 6] and the
     # estimator memory at the window's start, memory0 [B, G]; None for privileged.
     vision: dict[str, dict[str, jax.Array]] | None = None
@@ -102,8 +107,11 @@ def make_rollout(env: PredatorPreyEnv, networks: PolicyNetworks, horizon: int, d
                 truncated=next_state.info["truncated"],
                 outcome=next_state.outcome,
                 metrics={
-                    k: next_state.metrics[k]
-                    for k in ("planar_speed/predator", "planar_speed/prey", "distance_m", "terrain_level", "at_level_cap")
+                    **{k: next_state.metrics[k]
+                       for k in ("planar_speed/predator", "planar_speed/prey", "distance_m", "terrain_level",
+                                 "at_level_cap")},
+                    # Per-step means over the envs ([T]): every reward term and the collisions.
+                    **{k: v.mean() for k, v in next_state.metrics.items() if k.startswith(SUMMED_METRICS)},
                 },
             )
             if networks.vision is not None:  # what the estimator learns from (sim/estimator.py)
@@ -169,6 +177,9 @@ class MatchResults:
     finished: jax.Array  # bool
     # With record_lanes = R: the first R lanes' physics state and per-step scalars, [max_steps, R, ...]
     # (rows past a lane's length belong to the next, uncounted episode).
+    # Sum of each role's planar speed over the lane's first episode, [B, 2] (predator, prey):
+    # / length gives the episode's mean speed.
+    planar_speed_sum: jax.Array | None = None
     qpos: jax.Array | None = None  # [max_steps, R, nq]
     scalars: jax.Array | None = None  # [max_steps, R, len(RECORDED_SCALARS)]
 
@@ -190,7 +201,8 @@ def make_match_runner(env: PredatorPreyEnv, networks: PolicyNetworks, groups: in
 
     def run(params_by_role: dict[str, Any], env_state: State, key):
         batch = env.num_envs
-        init = MatchResults(jnp.zeros(batch, jnp.int32), jnp.zeros(batch, jnp.int32), jnp.zeros(batch, bool))
+        init = MatchResults(jnp.zeros(batch, jnp.int32), jnp.zeros(batch, jnp.int32), jnp.zeros(batch, bool),
+                            planar_speed_sum=jnp.zeros((batch, len(ROLES)), jnp.float32))
         if record_lanes:
             nq = env_state.data.qpos.shape[-1]
             init = init.replace(qpos=jnp.zeros((max_steps, record_lanes, nq), jnp.float32),
@@ -202,10 +214,12 @@ def make_match_runner(env: PredatorPreyEnv, networks: PolicyNetworks, groups: in
             before = state.data.qpos[:record_lanes]  # the pose this step's action was taken from
             state = env.step(state, actions)
             newly = (state.done > 0) & ~res.finished
+            speed = jnp.stack([state.metrics[f"planar_speed/{r}"] for r in ROLES], -1)
             new = res.replace(
                 outcome=jnp.where(newly, state.outcome, res.outcome),
                 length=jnp.where(newly, t + 1, res.length),
                 finished=res.finished | newly,
+                planar_speed_sum=res.planar_speed_sum + jnp.where(res.finished[:, None], 0.0, speed),
             )
             if record_lanes:
                 row = jnp.minimum(t, max_steps - 1)

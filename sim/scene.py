@@ -38,6 +38,8 @@ import pathlib
 import mujoco
 import numpy as np
 
+from sim.game_config import ArenaConfig  # noqa: F401  (re-exported: the scene's settings)
+
 ROLES = ("predator", "prey")
 ROBOT_PREFIX = {"predator": "pred/", "prey": "prey/"}
 LEGS = ("FL", "FR", "RL", "RR")
@@ -64,21 +66,6 @@ SPAWN_HEIGHT_M = 0.297
 
 
 @dataclasses.dataclass(frozen=True)
-class ArenaConfig:
-    """The flat arena."""
-
-    half_size_m: float = 5.0
-    """Half the side of the square arena: walls at x, y = +-half_size_m (10 m x 10 m)."""
-    wall_height_m: float = 0.6
-    """Rendered wall height (the wall planes are infinite for collisions)."""
-    max_contact_points: int = 8
-    """MJX keeps at most this many contacts per condim group (the deepest ones). The feet group
-    (8 foot-floor contacts) is never cut; the frictionless group (trunk / calf vs floor, walls
-    and the other trunk: 112 candidates) keeps its 8 deepest, so the solver sees 8*4 + 8 = 40
-    constraint rows instead of ~470."""
-
-
-@dataclasses.dataclass(frozen=True)
 class RobotIds:
     """Indices of one robot inside the composed model (looked up by name once)."""
 
@@ -89,6 +76,7 @@ class RobotIds:
     joint_qvel: np.ndarray  # [12]
     actuators: np.ndarray  # [12] actuator ids in the same order
     trunk_geom: int
+    trunk_proxy_geoms: np.ndarray  # the trunk's collision spheres against terrain boxes ([0] on flat)
     foot_geoms: np.ndarray  # [4]
     calf_geoms: np.ndarray  # [4]
     body_ids: np.ndarray  # all bodies of this robot (for mjx.ray bodyexclude)
@@ -106,11 +94,42 @@ class SceneIds:
         return getattr(self, role)
 
 
+@dataclasses.dataclass(frozen=True)
+class JointDrives:
+    """The MJCF's PD servo of each leg joint, in LEGS x JOINTS_PER_LEG order ([12] each)."""
+
+    kp: np.ndarray
+    kd: np.ndarray
+    torque_limit: np.ndarray
+
+
+@functools.lru_cache(maxsize=1)
+def mjcf_joint_drives() -> JointDrives:
+    """kp, kd and |torque| limit of each leg joint as assets/go2/go2.xml's position actuators
+    declare them (the defaults of `ActuatorConfig`)."""
+    spec = mujoco.MjSpec.from_file(str(GO2_XML))
+    by_name = {a.name: a for a in spec.actuators}
+    names = [f"{leg}_{j}" for leg in LEGS for j in JOINTS_PER_LEG]
+    acts = [by_name[n] for n in names]
+    return JointDrives(
+        kp=np.array([a.gainprm[0] for a in acts], np.float32),
+        kd=np.array([-a.biasprm[2] for a in acts], np.float32),
+        torque_limit=np.array([a.forcerange[1] for a in acts], np.float32),
+    )
+
+
 def _go2_spec(terrain: bool = False) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_file(str(GO2_XML))
     # The home key would be duplicated by attaching two robots; the env writes poses itself.
     for key in list(spec.keys):
         spec.delete(key)
+    # The env computes each joint's torque itself every substep (PD, torque limit and the
+    # optional DC motor line: sim/actuators.py), so in the scene the servos become plain
+    # unlimited torque motors: ctrl is the joint torque [Nm].
+    for act in spec.actuators:
+        act.set_to_motor()
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
     for geom in spec.geoms:
         name = geom.name
         if name == "trunk":
@@ -219,6 +238,8 @@ def _robot_ids(model: mujoco.MjModel, prefix: str) -> RobotIds:
         joint_qvel=np.array([joint(n + "_joint").dofadr[0] for n in names], dtype=np.int32),
         actuators=np.array([model.actuator(prefix + n).id for n in names], dtype=np.int32),
         trunk_geom=model.geom(prefix + "trunk").id,
+        trunk_proxy_geoms=np.array(
+            [g for g in range(model.ngeom) if model.geom(g).name.startswith(prefix + "trunk_proxy_")], dtype=np.int32),
         foot_geoms=np.array([model.geom(f"{prefix}{leg}_foot").id for leg in LEGS], dtype=np.int32),
         calf_geoms=np.array([model.geom(f"{prefix}{leg}_calf").id for leg in LEGS], dtype=np.int32),
         body_ids=body_ids,

@@ -110,18 +110,19 @@ class Worker:
         import jax
 
         from services.common.plumbing import Rejections
-        from sim import SIM_VERSION, compact
+        from sim import compact
         from sim.env import ROLE_ONE_HOT
         from sim.networks import networks_for, policy_params
         from sim.curriculum import Curriculum
         from sim.rollout import make_rollout, terrain_stats
         from sim.scene import ROLES
 
-        self.jax, self.compact, self.ROLES, self.sim_version = jax, compact, ROLES, SIM_VERSION
+        self.jax, self.compact, self.ROLES = jax, compact, ROLES
         self.file, self.cfg, self.index, self.stop = file, file.actor_pool, index, stop
         self.run = file.run.name
         self.actor_id = f"w{index}-{os.getpid()}"
         self.env = file.env.make(self.cfg.num_envs)
+        self.sim_version = self.env.config.sim_version  # names this game's settings in every result
         self.networks = networks_for(self.env)  # with the estimator for vision variants
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
         self.layouts = {r: compact.Layout(self.env.config.observation, file.env.obs, ROLE_ONE_HOT[r]) for r in ROLES}

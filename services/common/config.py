@@ -14,6 +14,7 @@ import types
 import typing
 from typing import Any, TypeVar
 
+from sim.game_config import ActuatorConfig, ArenaConfig, RewardConfig
 from sim.terrain.config import ConstrainedConfig
 from sim.vision_config import EstimatorConfig, LidarConfig
 
@@ -119,6 +120,23 @@ def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str
     return from_mapping(cls, mapping)
 
 
+def parse_set(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """`--set section.key=value` items -> dotted overrides for `load_toml`. The value is read as
+    a TOML value (`3`, `2.5`, `true`, `[1, 2]`, `"text"`); anything that is not one is a string."""
+    out: dict[str, Any] = {}
+    for item in items:
+        dotted, sep, raw = item.partition("=")
+        dotted = dotted.strip()
+        if not sep or not dotted or any(not part for part in dotted.split(".")):
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        out[dotted] = value
+    return out
+
+
 def to_mapping(config: Any) -> dict[str, Any]:
     """A dataclass config as plain JSON/TOML-able data (for run records and checkpoints)."""
     return dataclasses.asdict(config)
@@ -133,7 +151,8 @@ class RunSection:
 
 @dataclasses.dataclass(frozen=True)
 class EnvSection:
-    """[env] in a profile: which game the actors, learners and trainer play."""
+    """[env] in a profile: which game the actors, learners and trainer play, with the game's
+    open parameters (issue 26; sim/game_config.py documents each one and its default)."""
 
     terrain: str = "flat"
     obs: str = "privileged"
@@ -143,16 +162,37 @@ class EnvSection:
     """[env.constrained]: the constrained family's layout bank and generator settings."""
     episode_steps: int = 1000
     """T_max in policy steps (the paper's 1000 = 20 s)."""
+    random_episode_start: bool = False
+    """Each env's first episode after a reset starts at a random step (legged_gym), so the first
+    timeouts spread over many rollouts; evaluation always plays whole episodes."""
+    arena: ArenaConfig = ArenaConfig()
+    """[env.arena]: half_size_m (5.0: a 10 m x 10 m arena), wall_height_m, max_contact_points."""
+    spawn_min_separation_m: float = 2.0
+    spawn_max_separation_m: float | None = None
+    """The prey spawns this far from the predator at most (flat terrain; unset: anywhere)."""
+    spawn_wall_margin_m: float = 1.0
+    actuators: ActuatorConfig = ActuatorConfig()
+    """[env.actuators]: kp, kd, torque limits, the DC motor line, action scale and clip."""
+    reward: RewardConfig = RewardConfig()
+    """[env.reward], [env.reward.predator], [env.reward.prey]: instinct parameters and every
+    term's weight per role."""
+    collision_termination: bool = False
+    """The paper's invalid collision: a trunk or calf touching a wall or obstacle ends the
+    episode as that robot's fall."""
+    collision_force_n: float = 1.0
     lidar: LidarConfig = LidarConfig()
     """[env.lidar]: the vision variants' LiDAR."""
     estimator: EstimatorConfig = EstimatorConfig()
     """[env.estimator]: the vision variants' estimator architecture."""
 
+    def env_config(self):
+        """The sim's EnvConfig for this section (validated there: sim/env.py)."""
+        from sim.env import EnvConfig
+
+        return EnvConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
+
     def make(self, num_envs: int):
         """The env this section describes (every service builds its env through here)."""
-        from sim import make_env
+        from sim.env import PredatorPreyEnv
 
-        return make_env(self.terrain, obs=self.obs, num_envs=num_envs, difficulty=self.difficulty,
-                        constrained=self.constrained, episode_steps=self.episode_steps, lidar=self.lidar,
-                        estimator=self.estimator)
-
+        return PredatorPreyEnv(self.env_config(), num_envs)

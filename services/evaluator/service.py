@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import json
 import logging
 import os
@@ -132,7 +133,8 @@ class Evaluator:
         self.env = file.env.make(self.groups * self.cfg.episodes_per_cell)
         self.networks = networks_for(self.env)  # the estimator too, for vision checkpoints
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
-        self.reset = jax.jit(self.env.reset)
+        # Whole episodes from step 0: a match is judged on its full 20 s.
+        self.reset = jax.jit(functools.partial(self.env.reset, random_start=False))
         self._make_runner = lambda: jax.jit(make_match_runner(
             self.env, self.networks, self.groups, self.cfg.deterministic, self.cfg.steps_per_check,
             record_lanes=1 if self.cfg.record else 0))
@@ -286,7 +288,7 @@ class Evaluator:
                 "result_id": f"eval:{self.run}:r{self.round}:{predators[i]}:{preys[j]}",
                 "predator_ckpt": predators[i], "prey_ckpt": preys[j], **counts, "episodes": sum(counts.values()),
                 "mean_time_to_capture": float(np.mean(length[caught]) * self.env.ctrl_dt_s) if caught.any() else None,
-                "source": "evaluation", "seeds": [*seeds, g], "sim_version": _sim_version(),
+                "source": "evaluation", "seeds": [*seeds, g], "sim_version": self.env.config.sim_version,
             })
         return out
 
@@ -430,12 +432,6 @@ class _BadCheckpoint(RuntimeError):
     def __init__(self, checkpoint_id: str, message: str):
         super().__init__(message)
         self.checkpoint_id = checkpoint_id
-
-
-def _sim_version() -> str:
-    from sim import SIM_VERSION
-
-    return SIM_VERSION
 
 
 def main(args) -> int:

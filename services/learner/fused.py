@@ -33,7 +33,7 @@ from sim.curriculum import Curriculum
 from sim.terrain.config import CurriculumConfig
 from sim.networks import networks_for, policy_params
 from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
-from sim.rollout import make_rollout, terrain_stats
+from sim.rollout import SUMMED_METRICS, make_rollout, terrain_stats
 from sim.scene import ROLES
 
 
@@ -88,6 +88,7 @@ def episode_stats(traj, num_levels: int = 1) -> dict[str, jax.Array]:
     for role in ROLES:
         stats[f"planar_speed/{role}"] = traj.metrics[f"planar_speed/{role}"].mean()
     stats["distance_m"] = traj.metrics["distance_m"].mean()
+    stats.update({k: v.mean() for k, v in traj.metrics.items() if k.startswith(SUMMED_METRICS)})
     for role in ROLES:
         reward = traj.roles[role].reward  # [T, B, 3]
         for i, group in enumerate(("shaping", "sparse", "regularization")):
@@ -192,17 +193,24 @@ class FusedTrainer:
                 "iteration": iteration,
                 "env_steps": env_steps,
                 "config": config_lib.to_mapping(self.cfg),
+                "sim_version": self.env.config.sim_version,
                 "kind": "fused",
                 "curriculum": self.curriculum.state_dict(),
             }
             checkpoint.save(paths[role], learners[role], metadata)
         return paths
 
-    def restore(self, key):
+    def restore(self, key, iteration: int | None = None):
+        """The latest checkpoint pair (or that of `iteration`) -> (learners, prey metadata)."""
         target = self.init_learners(key)
-        last_prey = checkpoint.latest(self.checkpoint_dir, "iter-*.prey.ckpt")
-        if last_prey is None:
-            raise checkpoint.CheckpointError(f"--resume: no checkpoint in {self.checkpoint_dir}")
+        if iteration is None:
+            last_prey = checkpoint.latest(self.checkpoint_dir, "iter-*.prey.ckpt")
+            if last_prey is None:
+                raise checkpoint.CheckpointError(f"--resume: no checkpoint in {self.checkpoint_dir}")
+        else:
+            last_prey = self.checkpoint_dir / f"iter-{iteration:08d}.prey.ckpt"
+            if not last_prey.is_file():
+                raise checkpoint.CheckpointError(f"no checkpoint pair of iteration {iteration} in {self.checkpoint_dir}")
         learners, metadata = {}, {}
         for role in ROLES:
             path = last_prey.with_name(last_prey.name.replace(".prey.", f".{role}."))
@@ -321,6 +329,7 @@ def main(args) -> int:
         "train.seed": args.seed,
         "train.horizon": args.horizon,
         "train.checkpoint_every": args.checkpoint_every,
+        **config_lib.parse_set(getattr(args, "set", None) or []),
     }
     cfg = config_lib.load_toml(FusedConfig, args.config, overrides)
     trainer = FusedTrainer(cfg)

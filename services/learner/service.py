@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from services.common import checkpoint, keys, wire
-from services.common.config import EnvSection, RunSection, load_toml
+from services.common.config import EnvSection, RunSection, load_toml, to_mapping
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
 from services.common.zenoh_session import ZenohConfig, open_session
@@ -100,6 +100,7 @@ class Learner:
             raise ValueError(f"--role must be predator or prey, got {role!r}")
         self.file, self.role, self.cfg = file, role, file.learner
         self.run = file.run.name
+        self.sim_version = file.env.env_config().sim_version  # (also validates [env])
         ocfg = observations.ObservationConfig()
         self.layout = compact.Layout(ocfg, file.env.obs, ROLE_ONE_HOT[role])
         actor_width = observations.width(observations.variant_slots(ocfg, file.env.obs))
@@ -174,19 +175,23 @@ class Learner:
         tmp.write_text(json.dumps({"version": version}))
         os.replace(tmp, path)
 
+    def game_metadata(self) -> dict:
+        """The game this checkpoint was trained in: every [env] setting and its sim_version."""
+        return {"env": to_mapping(self.file.env), "sim_version": self.sim_version}
+
     def save(self, state, env_steps: int, league: LeagueClient | None, parent_id: str) -> str:
         step = int(state.update_step)
         path = self.checkpoint_dir / f"step-{step:010d}.ckpt"
         checkpoint_id = parent_id
         if league is not None:
             try:
-                blob = checkpoint.to_bytes(state, {"role": self.role, "update_step": step})
+                blob = checkpoint.to_bytes(state, {"role": self.role, "update_step": step, **self.game_metadata()})
                 checkpoint_id = league.register_checkpoint(self.role, step, env_steps, blob, parent_id or None)["id"]
                 self.counters["checkpoints_registered"] += 1
             except (LeagueError, LeagueUnavailable) as err:
                 log.warning("could not register checkpoint %d in league_db: %s", step, err)
         checkpoint.save(path, state, {"role": self.role, "update_step": step, "env_steps": env_steps,
-                                      "checkpoint_id": checkpoint_id})
+                                      "checkpoint_id": checkpoint_id, **self.game_metadata()})
         for old in sorted(self.checkpoint_dir.glob("step-*.ckpt"))[: -self.cfg.keep_checkpoints]:
             old.unlink(missing_ok=True)
             old.with_name(old.name + ".sha256").unlink(missing_ok=True)

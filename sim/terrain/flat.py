@@ -19,6 +19,7 @@ class FlatTerrain:
         self.arena = env_config.arena
         self.half_size_m = env_config.arena.half_size_m
         self.spawn_min_separation_m = env_config.spawn_min_separation_m
+        self.spawn_max_separation_m = env_config.spawn_max_separation_m
         self.spawn_wall_margin_m = env_config.spawn_wall_margin_m
 
     def bind(self, mj_model):
@@ -39,7 +40,8 @@ class FlatTerrain:
         return model
 
     def sample_spawn(self, key, layout):
-        """Random (x, y, yaw) per role inside the arena, at least spawn_min_separation_m apart."""
+        """Random (x, y, yaw) per role inside the arena, at least spawn_min_separation_m apart
+        (and at most spawn_max_separation_m, when set)."""
         bound = self.half_size_m - self.spawn_wall_margin_m
         separation = self.spawn_min_separation_m
         k_pred, k_prey, k_yaw = jax.random.split(key, 3)
@@ -47,12 +49,22 @@ class FlatTerrain:
         # Rejection sampling with a fixed candidate count (jit needs static shapes); with a 10 m
         # arena all 16 candidates fail with probability < 1e-11, and then the fallback below is
         # exactly min-separation away from the predator, towards the arena centre (in bounds).
-        candidates = jax.random.uniform(k_prey, (16, 2), minval=-bound, maxval=bound)
-        far_enough = jnp.linalg.norm(candidates - pred_xy, axis=-1) >= separation
+        if self.spawn_max_separation_m is None:
+            candidates = jax.random.uniform(k_prey, (16, 2), minval=-bound, maxval=bound)
+            ok = jnp.linalg.norm(candidates - pred_xy, axis=-1) >= separation
+        else:
+            # A distance range: candidates on the annulus around the predator (uniform in
+            # area), kept where they fall inside the spawn bounds.
+            k_r, k_angle = jax.random.split(k_prey)
+            lo, hi = separation, self.spawn_max_separation_m
+            r = jnp.sqrt(jax.random.uniform(k_r, (64,), minval=lo * lo, maxval=hi * hi))
+            angle = jax.random.uniform(k_angle, (64,), minval=-jnp.pi, maxval=jnp.pi)
+            candidates = pred_xy + r[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+            ok = jnp.all(jnp.abs(candidates) <= bound, axis=-1)
         norm = jnp.linalg.norm(pred_xy)
         to_centre = jnp.where(norm > 1e-3, -pred_xy / jnp.maximum(norm, 1e-3), jnp.array([1.0, 0.0]))
         fallback = pred_xy + separation * to_centre
-        prey_xy = jnp.where(jnp.any(far_enough), candidates[jnp.argmax(far_enough)], fallback)
+        prey_xy = jnp.where(jnp.any(ok), candidates[jnp.argmax(ok)], fallback)
         yaw = jax.random.uniform(k_yaw, (2,), minval=-jnp.pi, maxval=jnp.pi)
         return {
             "predator": jnp.concatenate([pred_xy, yaw[:1]]),

@@ -1,10 +1,13 @@
 """Reward terms computed by hand (paper eqs. 13-15 and the clip of Appendix B)."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from sim import rewards
+from sim.game_config import PredatorRewardWeights, PreyRewardWeights
 from sim.scene import DEFAULT_JOINT_POS
 
 
@@ -14,7 +17,7 @@ def inputs(**kw):
         lin_vel_body=z3, ang_vel_body=z3, gravity_body=jnp.array([0.0, 0.0, -1.0]),
         joint_pos=jnp.asarray(DEFAULT_JOINT_POS), joint_vel=z12, prev_joint_vel=z12,
         action=z12, prev_action=z12, torque=z12, prev_torque=z12,
-        penalized_contact_force=jnp.zeros(5), foot_force_normal=jnp.full(4, 37.0),
+        penalized_contact_force=jnp.zeros(5), obstacle_contact_force=jnp.zeros(5), foot_force_normal=jnp.full(4, 37.0),
         foot_force_tangential=jnp.zeros(4), gap_rate=jnp.zeros(()),
         caught=jnp.array(False), safe_zone=jnp.array(False), timeout=jnp.array(False),
         fell=jnp.array(False), time_to_go=jnp.ones(()), ctrl_dt_s=0.02,
@@ -27,19 +30,23 @@ def inputs(**kw):
 CFG = rewards.RewardConfig(scale_by_dt=False)
 
 
+def instinct(x, role, cfg=CFG):
+    return rewards.instinct(x, -1.0 if role == "predator" else 1.0, cfg.weights(role), cfg.head_first_eps_mps)
+
+
 def test_instinct_matches_eq_15():
     # Predator straight ahead at 1 m/s, gap closing at 1 m/s: a = 1/(1 + 0.05), lambda = 1:
     # r = 1 + a (e^1 - 1) = 1 + 0.95238 * 1.71828 = 2.63646.
     x = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-1.0))
-    assert float(rewards.instinct(x, -1.0, CFG)) == pytest.approx(2.63646, abs=1e-4)
+    assert float(instinct(x, "predator")) == pytest.approx(2.63646, abs=1e-4)
     # The prey sees the same gap change as losing: r = 1 + a (e^-1 - 1) = 0.39800.
-    assert float(rewards.instinct(x, +1.0, CFG)) == pytest.approx(0.39800, abs=1e-4)
+    assert float(instinct(x, "prey")) == pytest.approx(0.39800, abs=1e-4)
 
 
 def test_gap_rate_is_clipped_at_c():
     fast = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-50.0))
-    at_c = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-CFG.gap_rate_clip_mps))
-    assert float(rewards.instinct(fast, -1.0, CFG)) == pytest.approx(float(rewards.instinct(at_c, -1.0, CFG)))
+    at_c = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-CFG.predator.gap_rate_clip_mps))
+    assert float(instinct(fast, "predator")) == pytest.approx(float(instinct(at_c, "predator")))
 
 
 def test_head_first_factor_is_zero_sideways_and_backwards():
@@ -80,11 +87,45 @@ def test_catch_reward_is_time_discounted():
     assert float(g_late["sparse"]) == pytest.approx(5.0)
 
 
-def test_scale_override():
-    cfg = rewards.RewardConfig(scale_by_dt=False, scales=(("catch", 100.0),))
+def test_weights_are_per_role():
+    cfg = rewards.RewardConfig(scale_by_dt=False, predator=PredatorRewardWeights(catch=100.0),
+                               prey=PreyRewardWeights(collision=-1.0))
     g, _ = rewards.role_rewards("predator", inputs(caught=jnp.array(True)), cfg)
     assert float(g["sparse"]) == pytest.approx(100.0)
     assert np.isfinite(float(g["regularization"]))
+    # The prey's collision weight is its own; the predator keeps the paper's -10.
+    hit = inputs(penalized_contact_force=jnp.array([5.0, 0, 0, 0, 0]))
+    _, m_prey = rewards.role_rewards("prey", hit, dataclasses.replace(cfg, only_positive_rewards=False))
+    _, m_pred = rewards.role_rewards("predator", hit, dataclasses.replace(cfg, only_positive_rewards=False))
+    assert float(m_prey["reward/prey/regularization/collision"]) == pytest.approx(-1.0)
+    assert float(m_pred["reward/predator/regularization/collision"]) == pytest.approx(-10.0)
+
+
+def test_instinct_parameters_are_per_role():
+    # lambda 0.25 for the prey only: 1 + a (e^(0.25 * -1) - 1) with a = 1 / 1.05.
+    cfg = rewards.RewardConfig(scale_by_dt=False, prey=PreyRewardWeights(instinct_lambda_s_per_m=0.25,
+                                                                         instinct_baseline=0.5))
+    x = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-1.0))
+    assert float(instinct(x, "prey", cfg)) == pytest.approx(0.5 + (np.exp(-0.25) - 1) / 1.05, abs=1e-5)
+    assert float(instinct(x, "predator", cfg)) == pytest.approx(2.63646, abs=1e-4)
+
+
+def test_every_table_term_has_a_weight_for_its_role():
+    for role in ("predator", "prey"):
+        weights = {f.name for f in dataclasses.fields(rewards.RewardConfig().weights(role))}
+        for table in (rewards.SHAPING[role], rewards.SPARSE[role], rewards.REGULARIZATION):
+            assert set(table) <= weights, set(table) - weights
+
+
+def test_obstacle_contact_is_off_by_default_and_counts_per_geom():
+    x = inputs(obstacle_contact_force=jnp.array([3.0, 0.0, 2.0, 0.0, 0.0]),
+               penalized_contact_force=jnp.array([3.0, 0.0, 2.0, 0.0, 0.0]))
+    off = rewards.RewardConfig(scale_by_dt=False, only_positive_rewards=False)
+    _, m = rewards.role_rewards("prey", x, off)
+    assert float(m["reward/prey/regularization/obstacle_contact"]) == 0.0
+    on = dataclasses.replace(off, prey=PreyRewardWeights(obstacle_contact=-2.0))
+    _, m = rewards.role_rewards("prey", x, on)
+    assert float(m["reward/prey/regularization/obstacle_contact"]) == pytest.approx(-4.0)
 
 
 def test_terms_are_scaled_by_the_policy_step_by_default():

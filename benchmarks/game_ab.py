@@ -1,0 +1,245 @@
+"""Short A/B runs of the fused trainer side by side on one card: which game settings keep the
+predator and the prey balanced (issue 26).
+
+    python3 benchmarks/game_ab.py --out /tmp/ab --budget-s 560 --num-envs 2048 --seeds 0 1 --mps \\
+        --arm baseline \\
+        --arm lambda_0.5 env.reward.predator.instinct_lambda_s_per_m=0.5 env.reward.prey.instinct_lambda_s_per_m=0.5 \\
+        --pack $OUT/ab.tar.gz
+
+`--arm NAME [SECTION.KEY=VALUE ...]` (repeatable) is one setting: the base profile with those
+`--set` overrides. Every arm runs once per seed, all at the same time, each in its own process
+with an equal share of the card's memory (with --mps under the run's own CUDA MPS daemon, so
+their kernels share the SMs instead of time-slicing). `--common KEY=VALUE` applies to every arm.
+
+Training stops (SIGINT: each trainer writes its last checkpoint pair) when the budget less the
+evaluation reserve has passed. Then every run's pair at the largest iteration that *all* runs
+reached (checkpoints are `--checkpoint-every` apart) plays `--episodes` whole episodes from fresh
+resets (`checkpoint_outcomes.py`), so the arms compare at equal iterations and env-steps.
+
+Writes OUT/summary.json (per run and pooled per arm: outcome counts, rates with 95% Wilson
+intervals, mean speeds, the trainer's metrics at the common iteration) and OUT/<arm>_s<seed>/
+{metrics.jsonl, outcomes.json, train.log, outcomes.log}; `--pack FILE` tars all of it but the
+checkpoints (what a device call can bring back).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import re
+import signal
+import subprocess
+import sys
+import tarfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.checkpoint_outcomes import rate  # noqa: E402
+
+NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+def parse_arms(raw: list[list[str]]) -> dict[str, list[str]]:
+    arms: dict[str, list[str]] = {}
+    for name, *overrides in raw:
+        if not NAME.match(name):
+            raise SystemExit(f"--arm {name!r}: names are letters, digits, '.', '_' and '-'")
+        if name in arms:
+            raise SystemExit(f"--arm {name!r} is named twice")
+        for kv in overrides:
+            if "=" not in kv:
+                raise SystemExit(f"--arm {name}: {kv!r} is not SECTION.KEY=VALUE")
+        arms[name] = overrides
+    if not arms:
+        raise SystemExit("name at least one --arm")
+    return arms
+
+
+def iterations_of(run_dir: pathlib.Path) -> set[int]:
+    """Iterations with a complete checkpoint pair (the prey file is written last)."""
+    return {int(p.name.split("-")[1].split(".")[0]) for p in (run_dir / "checkpoints").glob("iter-*.prey.ckpt")}
+
+
+def metrics_at(run_dir: pathlib.Path, iteration: int) -> dict | None:
+    path = run_dir / "metrics.jsonl"
+    if not path.is_file():
+        return None
+    row = None
+    for line in path.read_text().splitlines():
+        m = json.loads(line)
+        if m.get("iteration") == iteration:
+            row = m
+    return row
+
+
+def last_metrics(run_dir: pathlib.Path) -> dict | None:
+    path = run_dir / "metrics.jsonl"
+    lines = path.read_text().splitlines() if path.is_file() else []
+    return json.loads(lines[-1]) if lines else None
+
+
+def stop_all(procs: dict[str, subprocess.Popen], grace_s: float) -> None:
+    for p in procs.values():
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)  # the trainer checkpoints, then exits
+    deadline = time.monotonic() + grace_s
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def pooled(results: list[dict]) -> dict:
+    """Outcome counts of several runs (seeds) of one arm, summed, with their rates."""
+    from sim.outcome import DECIDED, FALLS, PREY_WINS
+
+    counts: dict[str, int] = {}
+    for r in results:
+        for k, v in r["counts"].items():
+            counts[k] = counts.get(k, 0) + v
+    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
+    episodes = sum(counts.values())
+    steps = sum(r["episodes"] * r["mean_length_steps"] for r in results)
+    speeds = {role: sum(r["planar_speed_mps"][role] * r["episodes"] * r["mean_length_steps"] for r in results)
+              / max(steps, 1.0) for role in ("predator", "prey")}
+    return {"runs": len(results), "episodes": episodes, "counts": counts,
+            "locomotion_failure": rate(count(FALLS), episodes), "prey_win": rate(count(PREY_WINS), count(DECIDED)),
+            "planar_speed_mps": speeds,
+            "prey_win_per_seed": [r["prey_win"]["rate"] for r in results],
+            "locomotion_failure_per_seed": [r["locomotion_failure"]["rate"] for r in results]}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="folder for the runs and summary.json")
+    parser.add_argument("--config", default="deploy/profiles/fused_gpu.toml", help="the base profile")
+    parser.add_argument("--arm", nargs="+", action="append", required=True, metavar="NAME [KEY=VALUE ...]")
+    parser.add_argument("--common", nargs="*", default=[], metavar="KEY=VALUE", help="overrides of every arm")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--num-envs", type=int, default=2048)
+    parser.add_argument("--budget-s", type=float, default=560.0, help="the whole script's wall-clock budget")
+    parser.add_argument("--eval-reserve-s", type=float, default=130.0, help="of the budget, kept for the episodes")
+    parser.add_argument("--checkpoint-every", type=int, default=10)
+    parser.add_argument("--max-iterations", type=int, default=100000,
+                        help="stop each run here (e.g. another call's common iteration, for equal iterations)")
+    parser.add_argument("--episodes", type=int, default=1024, help="whole episodes per run (one per lane)")
+    parser.add_argument("--mps", action="store_true", help="run the processes under a CUDA MPS daemon of their own")
+    parser.add_argument("--memory", type=float, default=0.9, help="the share of the card's memory all runs split")
+    parser.add_argument("--pack", help="write a tar.gz of OUT without checkpoints here")
+    args = parser.parse_args(argv)
+    start = time.monotonic()
+    arms = parse_arms(args.arm)
+    for kv in args.common:
+        if "=" not in kv:
+            parser.error(f"--common {kv!r} is not SECTION.KEY=VALUE")
+    if args.budget_s <= args.eval_reserve_s + 60:
+        parser.error("--budget-s must leave at least 60 s of training beyond --eval-reserve-s")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {f"{arm}_s{seed}": (arm, seed) for arm in arms for seed in args.seeds}
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1", XLA_PYTHON_CLIENT_MEM_FRACTION=f"{args.memory / len(runs):.3f}")
+    daemon = None
+    if args.mps:
+        from deploy.mps import MpsDaemon
+
+        daemon = MpsDaemon(out / "mps")
+        daemon.start()
+        env = daemon.client_env(env)
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        for name, (arm, seed) in runs.items():
+            run_dir = out / name
+            run_dir.mkdir(exist_ok=True)
+            sets = [x for kv in [*args.common, *arms[arm]] for x in ("--set", kv)]
+            cmd = [sys.executable, "-m", "services.cli", "train-fused", "--config", args.config,
+                   "--run-dir", str(run_dir), "--seed", str(seed), "--num-envs", str(args.num_envs),
+                   "--checkpoint-every", str(args.checkpoint_every), "--iterations", str(args.max_iterations),
+                   "--no-progress", *sets]
+            (run_dir / "command.json").write_text(json.dumps({"arm": arm, "seed": seed, "overrides": [*args.common, *arms[arm]],
+                                                              "argv": cmd}, indent=1))
+            log = open(run_dir / "train.log", "w")
+            procs[name] = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                           start_new_session=True)
+        train_until = start + args.budget_s - args.eval_reserve_s
+        next_report = time.monotonic() + 30
+        while time.monotonic() < train_until and any(p.poll() is None for p in procs.values()):
+            time.sleep(1.0)
+            if time.monotonic() >= next_report:
+                next_report += 30
+                row = {n: (last_metrics(out / n) or {}).get("iteration") for n in runs}
+                print(f"[{time.monotonic() - start:4.0f} s] iterations: {row}", flush=True)
+        stop_all(procs, grace_s=40.0)
+        train_s = time.monotonic() - start
+        exits = {n: p.returncode for n, p in procs.items()}
+        reached = {n: iterations_of(out / n) for n in runs}
+        common = set.intersection(*[r for r in reached.values() if r]) if any(reached.values()) else set()
+        iteration = max(common) if common else None
+        print(f"training stopped at {train_s:.0f} s; exits {exits}; common iteration {iteration}", flush=True)
+
+        outcomes: dict[str, dict] = {}
+        if iteration is not None:
+            eval_procs = {}
+            for name in runs:
+                if iteration not in reached[name]:
+                    continue
+                cmd = [sys.executable, "benchmarks/checkpoint_outcomes.py", str(out / name), "--num-envs",
+                       str(args.episodes), "--iteration", str(iteration), "--json", str(out / name / "outcomes.json")]
+                log = open(out / name / "outcomes.log", "w")
+                eval_procs[name] = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                                    start_new_session=True)
+            deadline = start + args.budget_s - 10
+            for name, p in eval_procs.items():
+                try:
+                    p.wait(timeout=max(1.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
+                path = out / name / "outcomes.json"
+                if p.returncode == 0 and path.is_file():
+                    outcomes[name] = json.loads(path.read_text())
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+        if daemon is not None:
+            daemon.stop()
+
+    summary = {"args": vars(args), "train_s": train_s, "common_iteration": iteration,
+               "env_steps_at_common": None if iteration is None else iteration * args.num_envs * 32,
+               "runs": {}, "arms": {}}
+    for name, (arm, seed) in runs.items():
+        summary["runs"][name] = {
+            "arm": arm, "seed": seed, "overrides": [*args.common, *arms[arm]], "exit": exits[name],
+            "last_iteration": max(reached[name]) if reached[name] else 0,
+            "metrics_at_common": None if iteration is None else metrics_at(out / name, iteration),
+            "outcomes": outcomes.get(name),
+        }
+    for arm in arms:
+        done = [outcomes[f"{arm}_s{s}"] for s in args.seeds if f"{arm}_s{s}" in outcomes]
+        summary["arms"][arm] = pooled(done) if done else None
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    print(f"{'arm':24s} {'runs':>4s} {'episodes':>8s} {'fail':>6s} {'prey win':>9s} {'95% CI':>13s} {'v_pred':>6s} {'v_prey':>6s}")
+    for arm, s in summary["arms"].items():
+        if s is None:
+            print(f"{arm:24s} (no outcomes)")
+            continue
+        pw = s["prey_win"]
+        print(f"{arm:24s} {s['runs']:4d} {s['episodes']:8d} {s['locomotion_failure']['rate']:6.3f} {pw['rate']:9.3f} "
+              f"{pw['ci95'][0]:6.3f}-{pw['ci95'][1]:5.3f} {s['planar_speed_mps']['predator']:6.2f} "
+              f"{s['planar_speed_mps']['prey']:6.2f}  per seed {['%.2f' % x for x in s['prey_win_per_seed']]}")
+    if args.pack:
+        with tarfile.open(args.pack, "w:gz") as tar:
+            tar.add(out, arcname=out.name, filter=lambda t: None if "/checkpoints" in t.name or "/mps" in t.name else t)
+        print(f"packed {args.pack}: {os.path.getsize(args.pack)} bytes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

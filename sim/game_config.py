@@ -1,0 +1,167 @@
+"""The game's open parameters as plain dataclasses: arena, actuators and rewards (issue 26).
+
+The paper (§3.5, Appendices A-B) fixes the reward's form and its weights but leaves several values
+open (lambda and c of the instinct, the fall weight, the motor model). They live here, importable
+without JAX or MuJoCo, so that profiles (`[env.actuators]`, `[env.reward]`,
+`[env.reward.predator]`, `[env.reward.prey]`) validate them before anything compiles, and every
+checkpoint stores them (the env's config is part of its metadata; `game_version` names the
+whole game in each result's `sim_version`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+
+
+@dataclasses.dataclass(frozen=True)
+class ArenaConfig:
+    """The arena: a square floor inside four walls ([env.arena])."""
+
+    half_size_m: float = 5.0
+    """Half the side of the square arena: walls at x, y = +-half_size_m (10 m x 10 m)."""
+    wall_height_m: float = 0.6
+    """Rendered wall height (the wall planes are infinite for collisions)."""
+    max_contact_points: int = 8
+    """MJX keeps at most this many contacts per condim group (the deepest ones). The feet group
+    (8 foot-floor contacts) is never cut; the frictionless group (trunk / calf vs floor, walls
+    and the other trunk: 112 candidates) keeps its 8 deepest, so the solver sees 8*4 + 8 = 40
+    constraint rows instead of ~470."""
+
+    def __post_init__(self):
+        if not (math.isfinite(self.half_size_m) and self.half_size_m > 0):
+            raise ValueError(f"arena.half_size_m must be positive, got {self.half_size_m}")
+        if self.max_contact_points < 1:
+            raise ValueError(f"arena.max_contact_points must be >= 1, got {self.max_contact_points}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActuatorConfig:
+    """The Go2's joint drives: a PD law per joint, computed each physics substep, then clipped to
+    the joint's torque limit and, optionally, to a DC motor's torque-speed line (IsaacLab's
+    `DCMotorCfg`, which the paper's Go2 uses with 23.5 Nm and 30 rad/s).
+
+    Values left unset (None) come from `assets/go2/go2.xml` (kp 50, kd 0.5, 23.7 / 23.7 / 45.43 Nm),
+    so the MJCF stays the one place that describes the robot."""
+
+    kp: float | None = None
+    """Stiffness [Nm/rad] of every joint (None: the MJCF's, 50; IsaacLab's Go2: 25)."""
+    kd: float | None = None
+    """Damping [Nm s/rad] of every joint (None: the MJCF's, 0.5; IsaacLab's Go2: 0.5)."""
+    torque_limit_nm: tuple[float, float, float] | None = None
+    """|torque| limit [Nm] of the (abduction, hip, knee) joints of each leg (None: the MJCF's,
+    23.7 / 23.7 / 45.43 from the URDF; IsaacLab's Go2: 23.5 for all)."""
+    velocity_limit_rad_s: float | None = None
+    """Turns on the DC motor's torque-speed saturation: the torque a joint turning at w can
+    give in its direction of motion falls linearly to 0 at w = velocity_limit_rad_s, i.e.
+    tau in [tau_sat (-1 - w / w_max), tau_sat (1 - w / w_max)], then within the torque limit
+    (IsaacLab's DCMotor._clip_effort). None: no speed dependence (an ideal drive)."""
+    saturation_torque_nm: float | None = None
+    """tau_sat of the torque-speed line (None: each joint's torque limit)."""
+    action_scale_rad: float = 0.25
+    """Joint target = standing pose + action_scale_rad * action (Appendix A's 0.25)."""
+    action_clip: float = 1.0
+    """Actions are clipped to [-action_clip, action_clip] before scaling."""
+
+    def __post_init__(self):
+        for name in ("kp", "kd", "velocity_limit_rad_s", "saturation_torque_nm"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"actuators.{name} must be a positive number (or unset), got {value}")
+        if self.torque_limit_nm is not None and not all(math.isfinite(t) and t > 0 for t in self.torque_limit_nm):
+            raise ValueError(f"actuators.torque_limit_nm must be three positive numbers, got {self.torque_limit_nm}")
+        if self.saturation_torque_nm is not None and self.velocity_limit_rad_s is None:
+            raise ValueError("actuators.saturation_torque_nm needs actuators.velocity_limit_rad_s (the DC motor line)")
+        if not (math.isfinite(self.action_scale_rad) and self.action_scale_rad > 0):
+            raise ValueError(f"actuators.action_scale_rad must be positive, got {self.action_scale_rad}")
+        if not (math.isfinite(self.action_clip) and self.action_clip > 0):
+            raise ValueError(f"actuators.action_clip must be positive, got {self.action_clip}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RoleRewardWeights:
+    """One role's instinct parameters and the weight of every term it shares with the other
+    role (per second of play: `RewardConfig.scale_by_dt`). Appendix B's Table 5 for the
+    regularizers."""
+
+    instinct: float = 7.0
+    """Weight of the dense instinct term (eq. 15; Appendix B: 7.0)."""
+    instinct_baseline: float = 1.0
+    """The constant "1 +" of eq. 15. With it the dense term is always positive (an alive bonus of
+    `instinct` per second); 0 keeps only the progress part."""
+    instinct_lambda_s_per_m: float = 1.0
+    """lambda in eq. 15 (the paper leaves it open). With the gap rate clipped at c, whoever is
+    gaining is paid up to e^(lambda c) times the baseline and whoever is losing at least
+    e^(-lambda c): the loser's gradient is e^(-2 lambda c) times the winner's."""
+    gap_rate_clip_mps: float = 2.0
+    """c in eq. 13: |d_dot| is clipped at c (a Go2 runs ~2-3 m/s)."""
+    lin_vel_z: float = -1.0
+    ang_vel_xy: float = -0.01
+    orientation: float = -1.0
+    joint_acc: float = -2.5e-7
+    collision: float = -10.0
+    """Per trunk or calf geom in contact with anything (> 0.1 N), Appendix B."""
+    action_rate: float = -0.01
+    torque_rate: float = -1.0e-7
+    torque: float = -1.0e-5
+    hip_deviation: float = -1.5
+    joint_deviation: float = -0.1
+    foot_stumble: float = -1.0
+    obstacle_contact: float = 0.0
+    """Per trunk or leg geom touching a wall or terrain obstacle (> 0.1 N). Not in the paper
+    (0 keeps it off); the paper's invalid collision ends the episode instead
+    (`[env] collision_termination`)."""
+    fall: float = -10.0
+    """eq. 16's fall indicator (also an invalid collision, when those terminate); the paper
+    gives no weight for it, 10 is ours."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not math.isfinite(value):
+                raise ValueError(f"reward weight {f.name} must be finite, got {value}")
+        if self.instinct_lambda_s_per_m < 0 or self.gap_rate_clip_mps <= 0:
+            raise ValueError("reward: instinct_lambda_s_per_m must be >= 0 and gap_rate_clip_mps > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class PredatorRewardWeights(RoleRewardWeights):
+    catch: float = 50.0
+    """Time-discounted catch (x (T - t) / T; Appendix B: 50)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PreyRewardWeights(RoleRewardWeights):
+    caught: float = -10.0
+    safe_zone: float = 1000.0
+    survival: float = 50.0
+    """At the timeout (Appendix B: 50)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    predator: PredatorRewardWeights = PredatorRewardWeights()
+    """[env.reward.predator]."""
+    prey: PreyRewardWeights = PreyRewardWeights()
+    """[env.reward.prey]."""
+    head_first_eps_mps: float = 0.05
+    """epsilon in eq. 14: keeps a standing robot's jitter from reading as head-first motion."""
+    scale_by_dt: bool = True
+    """Multiply every term by the policy step (0.02 s), as IsaacLab's reward manager and
+    legged_gym (the paper's stack) both do: the table's weights are per second, so the dense
+    instinct term is worth 7 per second of chase, not 7 per step. Without it returns reach
+    ~700 at gamma 0.99 and the value heads spend their capacity on scale."""
+    only_positive_rewards: bool = True
+    """Appendix B's non-negative clip, applied to the dense part (sim/rewards.py)."""
+
+    def weights(self, role: str) -> RoleRewardWeights:
+        return getattr(self, role)
+
+
+def game_version(base: str, env_config) -> str:
+    """`base` plus a short hash of the env config (a dataclass): results of two games with any
+    setting apart never share a sim_version, so a league never mixes their outcomes."""
+    blob = json.dumps(dataclasses.asdict(env_config), sort_keys=True, default=str)
+    return f"{base}+{hashlib.sha256(blob.encode()).hexdigest()[:12]}"

@@ -1,6 +1,12 @@
-"""A fused-trainer run's curves as a markdown table (for benchmarks/RESULTS.md).
+"""A run's curves as a markdown table (for benchmarks/RESULTS.md): a fused trainer's or a
+service run's.
 
-    python benchmarks/curves.py runs/x/metrics.jsonl [--rows 12]
+    python benchmarks/curves.py runs/x/metrics.jsonl [--rows 12]    # a fused run (or its folder)
+    python benchmarks/curves.py runs/gpu                             # a service run's folder
+
+A service run's rows are its predator learner's (the rollouts it learned from, its PPO
+metrics), each joined with the prey learner's `prey/...` metrics and the evaluator's Nash value
+nearest in time.
 
 Each row pools the logged rows since the previous one. The two rates are over the pooled
 episodes (falls over all ended episodes; the same-era prey win rate over the decided ones,
@@ -35,7 +41,47 @@ COLUMNS = (
     ("visibility acc. (prey)", "prey/estimator/visibility_accuracy", "{:.2f}"),
     ("action std (predator)", "predator/ppo/action_std", "{:.2f}"),
     ("action std (prey)", "prey/ppo/action_std", "{:.2f}"),
+    ("policy lag", "policy_lag/median", "{:.1f}"),
+    ("Nash value", "nash_value", "{:.2f}"),
 )
+
+
+def _read(path: pathlib.Path) -> list[dict]:
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:  # a torn last line
+            continue
+    return rows
+
+
+def _nearest(rows: list[dict], t: float) -> dict | None:
+    return min(rows, key=lambda r: abs(r.get("time", 0.0) - t)) if rows else None
+
+
+def load_run(path: str | pathlib.Path) -> list[dict]:
+    """A metrics file, a fused run's folder or a service run's folder -> rows to tabulate."""
+    path = pathlib.Path(path)
+    if path.is_file():
+        return _read(path)
+    if (path / "metrics.jsonl").is_file():
+        return _read(path / "metrics.jsonl")
+    learners = {role: path / f"learner_{role}" / "metrics.jsonl" for role in ("predator", "prey")}
+    if not learners["predator"].is_file():
+        raise SystemExit(f"{path}: neither metrics.jsonl nor learner_predator/metrics.jsonl")
+    rows = _read(learners["predator"])
+    prey = _read(learners["prey"]) if learners["prey"].is_file() else []
+    evaluator = path / "evaluator" / "metrics.jsonl"
+    rounds = _read(evaluator) if evaluator.is_file() else []
+    for r in rows:
+        other = _nearest(prey, r.get("time", 0.0))
+        if other is not None:
+            r.update({k: v for k, v in other.items() if k.startswith("prey/")})
+        latest = _nearest(rounds, r.get("time", 0.0))
+        if latest is not None and "nash_value" in latest:
+            r["nash_value"] = latest["nash_value"]
+    return rows
 
 
 def _count(rows, outcomes):
@@ -99,11 +145,10 @@ def table(rows: list[dict], count: int = 12) -> str:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("metrics")
+    parser.add_argument("metrics", help="a metrics.jsonl, or a fused or service run's folder")
     parser.add_argument("--rows", type=int, default=12)
     args = parser.parse_args(argv)
-    with open(args.metrics) as f:
-        rows = [json.loads(line) for line in f if line.strip()]
+    rows = load_run(args.metrics)
     if not rows:
         raise SystemExit(f"{args.metrics}: no rows")
     print(table(rows, args.rows))

@@ -11,7 +11,7 @@ promoted when all of these pass, and otherwise the pool starts again:
 - each role's mean per-step speed reward (the instinct shaping term) >= min_speed_reward.
 
 The cap is never lowered, also not across a restart: its state goes into every checkpoint.
-The trainer feeds it the `cap/...` statistics of `services/learner/fused.episode_stats`.
+The trainer feeds it the `cap/...` statistics of `sim.rollout.rollout_stats`.
 """
 
 from __future__ import annotations

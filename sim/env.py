@@ -28,7 +28,7 @@ import numpy as np
 
 from sim import estimator, geometry, lidar, observations, rewards
 from sim.actuators import JointDrive
-from sim.game_config import ActuatorConfig
+from sim.game_config import ActuatorConfig, check_game
 from sim.mjx_import import mjx
 from sim.mjx_import import support as mjx_support
 from sim.outcome import PRIORITY, TERMINATED, TRUNCATED, Outcome
@@ -99,26 +99,7 @@ class EnvConfig:
     """[env.reward]: instinct parameters and every term's weight, per role (sim/game_config.py)."""
 
     def __post_init__(self):
-        if self.episode_steps < 1:
-            raise ValueError(f"episode_steps must be >= 1, got {self.episode_steps}")
-        if not self.capture_radius_m > 0 or not self.collision_force_n > 0:
-            raise ValueError("capture_radius_m and collision_force_n must be positive")
-        if self.spawn_min_separation_m < 0 or self.spawn_wall_margin_m < 0:
-            raise ValueError("spawn_min_separation_m and spawn_wall_margin_m must be >= 0")
-        if self.spawn_max_separation_m is not None:
-            if self.spawn_max_separation_m < max(self.spawn_min_separation_m, self.capture_radius_m):
-                raise ValueError(
-                    f"spawn_max_separation_m {self.spawn_max_separation_m} must be at least "
-                    f"spawn_min_separation_m {self.spawn_min_separation_m} and the capture radius")
-            if self.terrain != "flat":
-                raise ValueError("spawn_max_separation_m applies to the flat terrain only (the constrained "
-                                 "family draws spawns from its layout bank)")
-        inner = self.arena.half_size_m - self.spawn_wall_margin_m
-        if inner <= 0:
-            raise ValueError(f"arena.half_size_m {self.arena.half_size_m} leaves no room inside "
-                             f"spawn_wall_margin_m {self.spawn_wall_margin_m}")
-        if self.spawn_min_separation_m > 2 * np.sqrt(2) * inner:
-            raise ValueError(f"spawn_min_separation_m {self.spawn_min_separation_m} does not fit the arena")
+        check_game(self)
 
     @property
     def sim_version(self) -> str:

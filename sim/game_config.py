@@ -160,6 +160,31 @@ class RewardConfig:
         return getattr(self, role)
 
 
+def check_game(cfg) -> None:
+    """The cross-field rules of an env config (sim.env.EnvConfig or the profile's [env] section,
+    which share these field names): raises ValueError naming the setting."""
+    if cfg.episode_steps < 1:
+        raise ValueError(f"episode_steps must be >= 1, got {cfg.episode_steps}")
+    if not cfg.capture_radius_m > 0 or not cfg.collision_force_n > 0:
+        raise ValueError("capture_radius_m and collision_force_n must be positive")
+    if cfg.spawn_min_separation_m < 0 or cfg.spawn_wall_margin_m < 0:
+        raise ValueError("spawn_min_separation_m and spawn_wall_margin_m must be >= 0")
+    if cfg.spawn_max_separation_m is not None:
+        if cfg.spawn_max_separation_m < max(cfg.spawn_min_separation_m, cfg.capture_radius_m):
+            raise ValueError(
+                f"spawn_max_separation_m {cfg.spawn_max_separation_m} must be at least "
+                f"spawn_min_separation_m {cfg.spawn_min_separation_m} and the capture radius")
+        if cfg.terrain != "flat":
+            raise ValueError("spawn_max_separation_m applies to the flat terrain only (the constrained "
+                             "family draws spawns from its layout bank)")
+    inner = cfg.arena.half_size_m - cfg.spawn_wall_margin_m
+    if inner <= 0:
+        raise ValueError(f"arena.half_size_m {cfg.arena.half_size_m} leaves no room inside "
+                         f"spawn_wall_margin_m {cfg.spawn_wall_margin_m}")
+    if cfg.spawn_min_separation_m > 2 * math.sqrt(2) * inner:
+        raise ValueError(f"spawn_min_separation_m {cfg.spawn_min_separation_m} does not fit the arena")
+
+
 def game_version(base: str, env_config) -> str:
     """`base` plus a short hash of the env config (a dataclass): results of two games with any
     setting apart never share a sim_version, so a league never mixes their outcomes."""

@@ -168,6 +168,30 @@ def terrain_stats(traj: Trajectory, num_levels: int) -> dict[str, jax.Array]:
     return stats
 
 
+def rollout_stats(traj: Trajectory, num_levels: int = 1) -> dict[str, jax.Array]:
+    """Outcome counts, speeds and the terrain difficulty distribution of one rollout (device
+    side, scalars). `cap/...` counts only steps on layouts at the env's level cap: what the
+    curriculum judges."""
+    from sim.outcome import Outcome
+
+    ended = traj.terminated + traj.truncated > 0
+    stats = {
+        f"episodes/{o.name.lower()}": jnp.sum(ended & (traj.outcome == o)).astype(jnp.float32)
+        for o in Outcome
+        if o != Outcome.NONE
+    }
+    stats.update(terrain_stats(traj, num_levels))
+    for role in ROLES:
+        stats[f"planar_speed/{role}"] = traj.metrics[f"planar_speed/{role}"].mean()
+    stats["distance_m"] = traj.metrics["distance_m"].mean()
+    stats.update({k: v.mean() for k, v in traj.metrics.items() if k.startswith(SUMMED_METRICS)})
+    for role in ROLES:
+        reward = traj.roles[role].reward  # [T, B, 3]
+        for i, group in enumerate(VALUE_HEADS):
+            stats[f"reward/{role}/{group}"] = reward[..., i].mean()
+    return stats
+
+
 @flax.struct.dataclass
 class MatchResults:
     """The first episode of every lane; arrays are [B]."""

@@ -114,7 +114,7 @@ class Worker:
         from sim.env import ROLE_ONE_HOT
         from sim.networks import networks_for, policy_params
         from sim.curriculum import Curriculum
-        from sim.rollout import make_rollout, terrain_stats
+        from sim.rollout import make_rollout, rollout_stats
         from sim.scene import ROLES
 
         self.jax, self.compact, self.ROLES = jax, compact, ROLES
@@ -141,7 +141,9 @@ class Worker:
                 out[role] = (c, v)
             ended = traj.terminated + traj.truncated > 0
             counts = {name: jax.numpy.sum(ended & (traj.outcome == code)) for name, code in _OUTCOME_CODES.items()}
-            return env_state, out, counts, terrain_stats(traj, self.env.terrain.num_levels)
+            # The rollout's outcome counts, speeds, reward-term means and terrain figures: the
+            # learners log them with their updates, the curriculum judges the cap ones.
+            return env_state, out, counts, rollout_stats(traj, self.env.terrain.num_levels)
 
         self.step = jax.jit(act_and_compact)
         # The terrain curriculum of this worker's envs, persisted so a restart never demotes.
@@ -300,9 +302,10 @@ class Worker:
                             snapshot[assignment.frozen_role] = (-1, assignment.frozen_id, assignment.frozen_params)
                         params = {r: snapshot[r][2] for r in self.ROLES}
                         key, k = jax.random.split(key)
-                        env_state, out, counts, terrain = self.step(params, env_state, k)
+                        env_state, out, counts, stats = self.step(params, env_state, k)
                         self.sequence += 1
-                        terrain = {name: float(v) for name, v in jax.device_get(terrain).items()}  # the rollout's end
+                        stats = {name: float(v) for name, v in jax.device_get(stats).items()}  # the rollout's end
+                        terrain = stats
                         if self.curriculum.observe(terrain):
                             env_state = self.env.set_level_cap(env_state, self.curriculum.level)
                             write_atomic(self.curriculum_path, json.dumps(self.curriculum.state_dict()).encode())
@@ -311,7 +314,7 @@ class Worker:
                         for role in assignment.learning:  # counted now: the sender publishes it next
                             self.pace.sent(role, snapshot[role][0])
                         rollout = Rollout(out, counts, snapshot, assignment, self.curriculum.level, level_share,
-                                          self.sequence)
+                                          self.sequence, stats)
                         waited = time.monotonic()
                         while not self._hand_off(outbox, rollout, sender) and not self.stop.is_set():
                             pass
@@ -360,7 +363,8 @@ class Worker:
                         param_version=snapshot[role][0], opponent_checkpoint=snapshot[opponent][1],
                         actor_id=self.actor_id, sequence=rollout.sequence,
                         meta={"opponent_version": snapshot[opponent][0], "assignment": rollout.assignment.kind,
-                              "terrain_level_cap": rollout.level_cap, "terrain_level_share": rollout.level_share},
+                              "terrain_level_cap": rollout.level_cap, "terrain_level_share": rollout.level_share,
+                              "rollout_stats": rollout.stats},
                     )
                     payload = wire.encode(msg)
                     publishers[role].put(payload)
@@ -436,6 +440,7 @@ class Rollout:
     level_cap: int
     level_share: list
     sequence: int
+    stats: dict  # name -> float: sim.rollout.rollout_stats of this rollout, for the learners' logs
 
 
 def _parse_match(body: dict, role: str) -> dict:

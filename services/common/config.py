@@ -14,7 +14,7 @@ import types
 import typing
 from typing import Any, TypeVar
 
-from sim.game_config import ActuatorConfig, ArenaConfig, RewardConfig
+from sim.game_config import ActuatorConfig, ArenaConfig, RewardConfig, check_game
 from sim.terrain.config import ConstrainedConfig
 from sim.vision_config import EstimatorConfig, LidarConfig
 
@@ -180,13 +180,18 @@ class EnvSection:
     """The paper's invalid collision: a trunk or calf touching a wall or obstacle ends the
     episode as that robot's fall."""
     collision_force_n: float = 1.0
+    capture_radius_m: float = 0.55
+    """CAUGHT below this planar base-to-base distance (§3.2)."""
     lidar: LidarConfig = LidarConfig()
     """[env.lidar]: the vision variants' LiDAR."""
     estimator: EstimatorConfig = EstimatorConfig()
     """[env.estimator]: the vision variants' estimator architecture."""
 
+    def __post_init__(self):
+        check_game(self)  # the same rules as the sim's EnvConfig, without importing JAX
+
     def env_config(self):
-        """The sim's EnvConfig for this section (validated there: sim/env.py)."""
+        """The sim's EnvConfig for this section."""
         from sim.env import EnvConfig
 
         return EnvConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)})

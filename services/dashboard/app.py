@@ -7,7 +7,9 @@ The dashboard starts the Rerun CLI binary itself (`--serve-web --bind 127.0.0.1`
 serve functions bind 0.0.0.0), by path, so it can stop it by pid; analytics are turned off
 first. It then keeps the viewer fed, every `refresh_s`: the win-rate matrix as a heatmap
 (`league/matrix`), each checkpoint's rating over time (`ratings/<role>/<checkpoint>`), the
-learners' curves from their status queryables (`learners/<role>/...`), and every new evaluation
+learners' live counters from their status queryables (`learners/<role>/...`), the training curves
+that the learners and the evaluator write to the run folder (`curves/...`: rates, speeds, action
+std, losses, policy lag, the Nash value and rating curves), and every new evaluation
 recording in 3D (`match/...`: robot geometry from the MJCF logged once as static, a transform per
 link per step, motion traces, the per-step scalars), laid out by one blueprint.
 """
@@ -51,6 +53,9 @@ def blueprint() -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.TensorView(name="prey win rate (predator x prey)", origin="/league/matrix"),
                 rrb.TimeSeriesView(name="ratings (Bradley-Terry)", origin="/ratings"),
+                rrb.TimeSeriesView(name="outcomes and speeds", origin="/curves/game"),
+                rrb.TimeSeriesView(name="PPO", origin="/curves/ppo"),
+                rrb.TimeSeriesView(name="league: Nash value, ratings", origin="/curves/league"),
                 rrb.TimeSeriesView(name="learners", origin="/learners"),
                 rrb.TimeSeriesView(name="match scalars", origin="/match"),
             ),
@@ -61,6 +66,71 @@ def blueprint() -> rrb.Blueprint:
 
 
 # --- matches: geometry, transforms, scalars ---
+
+
+# A metrics line's keys -> the curve they are drawn as (`curves/<group>/<name>`).
+GAME_CURVES = ("locomotion_failure_rate", "prey_win_rate", "planar_speed/predator", "planar_speed/prey")
+PPO_CURVES = ("ppo/action_std", "ppo/approx_kl", "loss/value", "loss/policy", "loss/entropy")
+LEAGUE_CURVES = ("nash_value", "latest/predator/rating", "latest/prey/rating", "best/predator/rating",
+                 "best/prey/rating")
+
+
+def curve_points(source: str, row: dict[str, Any]) -> dict[str, float]:
+    """One metrics line of a learner (`learner_<role>`) or the evaluator -> entity path -> value."""
+    out = {}
+    if source == "evaluator":
+        for k in LEAGUE_CURVES:
+            if isinstance(row.get(k), (int, float)):
+                out[f"curves/league/{k}"] = float(row[k])
+        return out
+    role = source.removeprefix("learner_")
+    for k in GAME_CURVES:
+        if isinstance(row.get(k), (int, float)):
+            out[f"curves/game/{role}/{k}"] = float(row[k])
+    for k in PPO_CURVES:
+        v = row.get(f"{role}/{k}")
+        if isinstance(v, (int, float)):
+            out[f"curves/ppo/{role}/{k}"] = float(v)
+    if isinstance(row.get("policy_lag/median"), (int, float)):
+        out[f"curves/ppo/{role}/policy_lag"] = float(row["policy_lag/median"])
+    return {k: v for k, v in out.items() if np.isfinite(v)}
+
+
+class CurveFiles:
+    """Follows the run folder's metrics files, handing out the lines written since the last look."""
+
+    SOURCES = ("learner_predator", "learner_prey", "evaluator")
+
+    def __init__(self, run_dir: pathlib.Path):
+        self.run_dir = run_dir
+        self.offsets = dict.fromkeys(self.SOURCES, 0)
+
+    def new_rows(self):
+        for source in self.SOURCES:
+            path = self.run_dir / source / "metrics.jsonl"
+            if not path.is_file():
+                continue
+            with open(path, "rb") as f:
+                f.seek(self.offsets[source])
+                data = f.read()
+            end = data.rfind(b"\n") + 1  # a line still being written waits for the next look
+            self.offsets[source] += end
+            for line in data[:end].splitlines():
+                try:
+                    yield source, json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+
+
+def log_curves(rec: rr.RecordingStream, rows) -> int:
+    n = 0
+    for source, row in rows:
+        if isinstance(row.get("time"), (int, float)):
+            rec.set_time(WALL_TIMELINE, timestamp=float(row["time"]))
+        for path, value in curve_points(source, row).items():
+            rec.log(path, rr.Scalars(value))
+        n += 1
+    return n
 
 
 def log_geometry(rec: rr.RecordingStream, model) -> None:
@@ -201,6 +271,7 @@ class Dashboard:
                 time.sleep(0.2)
         log_geometry(rec, env.mj_model)
         recordings = pathlib.Path(self.cfg.recordings_dir.format(run=self.run))
+        curves = CurveFiles(pathlib.Path(self.cfg.run_dir.format(run=self.run)))
         try:
             with open_session(self.file.zenoh) as session:
                 league = LeagueClient(session, self.run, timeout_s=5.0)
@@ -211,6 +282,8 @@ class Dashboard:
                     except (LeagueError, LeagueUnavailable) as err:
                         log.warning("league_db: %s", err)
                     self.log_learners(rec, session)
+                    log_curves(rec, curves.new_rows())
+                    rec.set_time(WALL_TIMELINE, timestamp=time.time())
                     self.log_new_recordings(rec, recordings, env.ctrl_dt_s)
                     if self.server.poll() is not None:
                         raise RuntimeError(f"the Rerun server exited with {self.server.returncode}")

@@ -15,6 +15,8 @@ class DashboardConfig:
     web_port: int = 9090
     refresh_s: float = 5.0
     recordings_dir: str = "runs/{run}/recordings"
+    run_dir: str = "runs/{run}"
+    """Where the learners' and the evaluator's metrics.jsonl are (learner_<role>/, evaluator/)."""
     memory_limit: str = "25%"
     """The Rerun server's buffer for late-joining viewers."""
 

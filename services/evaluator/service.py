@@ -37,6 +37,7 @@ import numpy as np
 from services.common import codec, keys
 from services.common.config import EnvSection, RunSection, load_toml
 from services.common.files import write_atomic
+from services.common.metrics_log import MetricsLog
 from services.common.zenoh_session import ZenohConfig
 from services.evaluator import matchmaking as mm
 from services.evaluator import ratings as rt
@@ -76,6 +77,10 @@ class EvaluatorConfig:
     """Record one match (the first episode of the round's first cell) every this many rounds
     (0: only on demand: create the file <state_dir>/record-next)."""
     recordings_dir: str = "runs/{run}/recordings"
+    metrics_path: str = "runs/{run}/evaluator/metrics.jsonl"
+    """One line per round: its summary, the league's Nash value, and each role's latest and
+    best-rated checkpoint with rating +- SE, Elo and Nash weight (the rating curves)."""
+    tensorboard_dir: str | None = "runs/{run}/tensorboard/evaluator"
 
     def __post_init__(self):
         if self.cells_per_round < 1 or self.episodes_per_cell < 1:
@@ -151,6 +156,7 @@ class Evaluator:
         self.bad_checkpoints: set[str] = set()
         self.counters = collections.Counter()
         self.last_round: dict[str, Any] = {}
+        self.curves: MetricsLog | None = None  # opened with the first round's line
 
     # --- persistence ---
 
@@ -248,6 +254,7 @@ class Evaluator:
         summary = {"round": self.round, "cells": len(cells), "episodes": len(cells) * self.cfg.episodes_per_cell,
                    "seconds": seconds, "env_steps_per_s": steps / seconds, "nash_value": nash.value,
                    "mean_episode_steps": float(np.mean(res.length))}
+        self._log_round(summary, {"predator": predators, "prey": preys}, bt, nash)
         self.counters["rounds"] += 1
         self.counters["episodes"] += summary["episodes"]
         self.counters["results_written"] += len(results)
@@ -257,6 +264,23 @@ class Evaluator:
                  seconds, summary["env_steps_per_s"], summary["mean_episode_steps"], nash.value,
                  len(predators), len(preys))
         return summary
+
+    def _log_round(self, summary, ids, bt, nash):
+        """The round's line in the evaluator's curves: its summary and, per role, the latest
+        checkpoint (checkpoints come oldest first) and the best-rated one."""
+        row = dict(summary, time=time.time())
+        for role in ROLES:
+            rating, se, weight = getattr(bt, role), getattr(bt, f"{role}_se"), getattr(nash, role)
+            row[f"checkpoints/{role}"] = len(ids[role])
+            for which, i in (("latest", len(ids[role]) - 1), ("best", int(np.argmax(rating)))):
+                c = ids[role][i]
+                row.update({f"{which}/{role}/checkpoint": c, f"{which}/{role}/rating": float(rating[i]),
+                            f"{which}/{role}/rating_se": float(se[i]), f"{which}/{role}/elo": self.elo[c],
+                            f"{which}/{role}/nash_weight": float(weight[i])})
+        if self.curves is None:
+            self.curves = MetricsLog(self.cfg.metrics_path.format(run=self.run),
+                                     self.cfg.tensorboard_dir.format(run=self.run) if self.cfg.tensorboard_dir else None)
+        self.curves.write(row, step=self.round)
 
     def _stack_params(self, cells, by_role):
         """Params with a leading [groups] axis; unused groups repeat the first cell."""
@@ -413,6 +437,8 @@ class Evaluator:
             finally:
                 self.stop.set()
                 refresher.join(timeout=10)
+                if self.curves is not None:
+                    self.curves.close()
                 for entity in (token, status, *match_queryables):
                     entity.undeclare()
         log.info("evaluator stopped: %s", json.dumps(self.status()))

@@ -7,7 +7,7 @@ proof that the maths learns and the baseline every service-pipeline figure is co
 
 One iteration = a `horizon`-step rollout of `num_envs` envs, then one PPO update per role, all
 inside one jitted function. Progress is a live line on stderr; metrics are appended to
-`<run_dir>/metrics.jsonl`; checkpoints go to `<run_dir>/checkpoints/iter-NNNNNNNN.<role>.ckpt` (one
+`<run_dir>/metrics.jsonl` (and TensorBoard events in `<run_dir>/tensorboard`); checkpoints go to `<run_dir>/checkpoints/iter-NNNNNNNN.<role>.ckpt` (one
 file per role) every `checkpoint_every` iterations, at the end, and on SIGINT / SIGTERM.
 """
 
@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from services.common import checkpoint
+from services.common.metrics_log import MetricsLog
 from services.common import config as config_lib
 from services.common.config import EnvSection
 from services.learner import estimator_training, ppo
@@ -32,8 +33,8 @@ from sim import observations
 from sim.curriculum import Curriculum
 from sim.terrain.config import CurriculumConfig
 from sim.networks import networks_for, policy_params
-from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
-from sim.rollout import SUMMED_METRICS, make_rollout, terrain_stats
+from sim.rollout import make_rollout, rollout_stats
+from sim.stats import summarize, window_mean, window_sum
 from sim.scene import ROLES
 
 
@@ -49,6 +50,8 @@ class TrainSection:
     log_every: int = 1
     """Iterations between metric lines (each one syncs the device). A line sums the episode
     counts of every rollout since the last one and averages the other scalars over them."""
+    tensorboard: bool = True
+    """Also write the metric lines as TensorBoard events in <run_dir>/tensorboard."""
 
 
 
@@ -72,65 +75,6 @@ class FusedConfig:
             )
         if self.env.obs in observations.VISION_VARIANTS:
             self.estimator.training_envs(self.train.num_envs)  # raises when the envs do not split
-
-
-def episode_stats(traj, num_levels: int = 1) -> dict[str, jax.Array]:
-    """Outcome counts, speeds and the terrain difficulty distribution of one rollout (device
-    side, scalars). `cap/...` counts only steps on layouts at the env's level cap: what the
-    curriculum judges."""
-    ended = traj.terminated + traj.truncated > 0
-    stats = {
-        f"episodes/{o.name.lower()}": jnp.sum(ended & (traj.outcome == o)).astype(jnp.float32)
-        for o in Outcome
-        if o != Outcome.NONE
-    }
-    stats.update(terrain_stats(traj, num_levels))
-    for role in ROLES:
-        stats[f"planar_speed/{role}"] = traj.metrics[f"planar_speed/{role}"].mean()
-    stats["distance_m"] = traj.metrics["distance_m"].mean()
-    stats.update({k: v.mean() for k, v in traj.metrics.items() if k.startswith(SUMMED_METRICS)})
-    for role in ROLES:
-        reward = traj.roles[role].reward  # [T, B, 3]
-        for i, group in enumerate(("shaping", "sparse", "regularization")):
-            stats[f"reward/{role}/{group}"] = reward[..., i].mean()
-    return stats
-
-
-def _is_count(key: str) -> bool:
-    return key.startswith(("episodes/", "cap/episodes/")) or key == "cap/steps"
-
-
-def _is_cap_mean(key: str) -> bool:
-    """A per-step mean over the `cap/steps` of one rollout (the curriculum's speed reward)."""
-    return key.startswith("cap/reward/")
-
-
-def window_sum(total: dict[str, jax.Array] | None, metrics: dict[str, jax.Array]) -> dict[str, jax.Array]:
-    """Adds one iteration's metrics to the log window's running sums (device side): counts
-    add, cap means add weighted by their rollout's cap steps, every other scalar adds for its
-    mean. So a logged line and the curriculum see every rollout since the last line, not only
-    the last one (which may or may not hold the burst of lanes that time out together)."""
-    weighted = {k: v * metrics["cap/steps"] if _is_cap_mean(k) else v for k, v in metrics.items()}
-    return weighted if total is None else {k: total[k] + weighted[k] for k in weighted}
-
-
-def window_mean(total: dict[str, float], iterations: int) -> dict[str, float]:
-    """The log window's sums -> counts over the window, cap means over its cap steps, and every
-    other scalar's mean over its iterations (host side, after device_get)."""
-    cap_steps = max(total.get("cap/steps", 0.0), 1.0)
-    return {k: v if _is_count(k) else v / cap_steps if _is_cap_mean(k) else v / iterations
-            for k, v in total.items()}
-
-
-def summarize(stats: dict[str, float]) -> dict[str, float]:
-    """Adds the headline rates: falls over all ended episodes; prey wins over non-fall ones."""
-    count = lambda outcomes: sum(stats[f"episodes/{o.name.lower()}"] for o in outcomes)  # noqa: E731
-    episodes, falls, decided = count(FALLS + DECIDED), count(FALLS), count(DECIDED)
-    out = dict(stats)
-    out["episodes"] = episodes
-    out["locomotion_failure_rate"] = falls / episodes if episodes else float("nan")
-    out["prey_win_rate"] = count(PREY_WINS) / decided if decided else float("nan")
-    return out
 
 
 class FusedTrainer:
@@ -163,7 +107,7 @@ class FusedTrainer:
         k_rollout, *k_update = jax.random.split(key, 1 + 2 * len(ROLES))
         params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
         env_state, traj = self.rollout(params_by_role, env_state, k_rollout)
-        metrics = episode_stats(traj, self.env.terrain.num_levels)
+        metrics = rollout_stats(traj, self.env.terrain.num_levels)
         new_learners, new_estimator_opt = {}, {}
         for i, role in enumerate(ROLES):
             learner, m = ppo.update(
@@ -251,6 +195,7 @@ class FusedTrainer:
             signal.signal(s, on_signal)
         last = {}
         progress_bar = _Progress(t.iterations, start_iteration, enabled=progress)
+        curves = MetricsLog(self.run_dir / "metrics.jsonl", self.run_dir / "tensorboard" if t.tensorboard else None)
         try:
             iteration = start_iteration
             window_start, window_steps, window_iterations, window = time.perf_counter(), 0, 0, None
@@ -276,8 +221,7 @@ class FusedTrainer:
                     )
                     last["curriculum/level"] = self.curriculum.level
                     last["curriculum/difficulty"] = float(self.env.terrain.difficulty_of(self.curriculum.level))
-                    with open(self.run_dir / "metrics.jsonl", "a") as f:
-                        f.write(json.dumps(last, allow_nan=True) + "\n")
+                    curves.write(last, step=iteration)
                     progress_bar.update(iteration, last)
                     window_start, window_steps, window_iterations, window = time.perf_counter(), 0, 0, None
                 if iteration % t.checkpoint_every == 0:
@@ -285,6 +229,7 @@ class FusedTrainer:
             self.save(learners, iteration, env_steps)
         finally:
             progress_bar.close()
+            curves.close()
             for s, handler in previous.items():
                 signal.signal(s, handler)
         return {"iteration": iteration, "env_steps": env_steps, "stopped_by_signal": stop["signal"], "last": last}

@@ -30,12 +30,14 @@ import numpy as np
 from services.common import checkpoint, keys, wire
 from services.common.config import EnvSection, RunSection, load_toml, to_mapping
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
+from services.common.metrics_log import MetricsLog
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
 from services.common.zenoh_session import ZenohConfig, open_session
 from services.learner import estimator_training, ppo
 from sim import compact, observations
 from sim.env import ROLE_ONE_HOT
 from sim.networks import PolicyNetworks, networks_for, policy_params
+from sim.stats import summarize, window_mean, window_sum
 
 log = logging.getLogger("pounce.learner")
 
@@ -58,6 +60,13 @@ class LearnerServiceConfig:
     max_truncated: int = 256
     """Padding of the per-trajectory list of timed-out steps (one compiled shape)."""
     seed: int = 0
+    metrics_path: str = "runs/{run}/learner_{role}/metrics.jsonl"
+    """One line per `log_every` updates: the fused trainer's metrics for this role (its PPO
+    losses, action std, the pooled outcomes, speeds and reward-term means of the rollouts it
+    learned from, policy lag, learned env-steps/s)."""
+    tensorboard_dir: str | None = "runs/{run}/tensorboard/learner_{role}"
+    """The same scalars as TensorBoard events (unset: none)."""
+    log_every: int = 1
     data_parallel: bool = False
     """Split each PPO batch over every card this process sees (deploy's CUDA_VISIBLE_DEVICES
     for the learner) with the params replicated (services/learner/data_parallel.py); false or
@@ -69,7 +78,7 @@ class Batch:
     """`trajectories_per_update` decoded trajectories with their behaviour versions, joined and
     already on the learner's card(s): the decoder thread builds it while the update runs."""
 
-    items: list  # [((CompactTrajectory, VisionCompact | None), behaviour param version)]
+    items: list  # [((CompactTrajectory, VisionCompact | None, rollout stats), behaviour param version)]
     placed: tuple  # (CompactTrajectory, VisionCompact | None) of device arrays
 
 
@@ -117,6 +126,7 @@ class Learner:
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
                          "checkpoints_registered": 0, "wait_s": 0.0}
         self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
+        self.batch_lags: list[int] = []  # the lags of the batch the update loop took last
         self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
         self.terrain: dict[str, dict] = {}  # actor id -> its latest terrain level share and cap
         self.stop = threading.Event()
@@ -224,7 +234,7 @@ class Learner:
             self.rejected("bad_shape", str(err))
             return None
         self._note_terrain(msg)
-        return (c, v), msg.param_version
+        return (c, v, self._rollout_stats(msg)), msg.param_version
 
     def _lag(self, param_version: int, version: int) -> int | None:
         """-> how many versions `param_version` is behind `version`, or None (counted as stale)
@@ -258,6 +268,7 @@ class Learner:
             self.returned.extend((trajectory, param_version) for trajectory, param_version, _ in fresh)
             return None
         self.lags.extend(lag for _, _, lag in fresh)
+        self.batch_lags = [lag for _, _, lag in fresh]
         self.counters["trajectories"] += len(fresh)
         return batch.placed
 
@@ -278,6 +289,20 @@ class Learner:
                                           "level_cap": cap if isinstance(cap, int) else None}
             while len(self.terrain) > 256:  # bounded: long-gone actors drop out first
                 self.terrain.pop(next(iter(self.terrain)))
+
+    def _rollout_stats(self, msg) -> dict[str, float]:
+        """The actor's statistics of the rollout this trajectory came from (its meta's
+        `rollout_stats`: outcome counts, speeds, reward-term means), or {} where they are
+        missing or malformed (counted; they carry no training data)."""
+        raw = msg.meta.get("rollout_stats")
+        if raw is None:
+            return {}
+        if (not isinstance(raw, dict) or len(raw) > 1024
+                or not all(isinstance(k, str) and len(k) <= 128 and isinstance(v, (int, float))
+                           and not isinstance(v, bool) and np.isfinite(v) for k, v in raw.items())):
+            self.rejected("bad_rollout_stats", f"from {msg.actor_id}")
+            return {}
+        return {k: float(v) for k, v in raw.items()}
 
     def terrain_summary(self):
         """The difficulty distribution of the trajectories it learns from: the mean of the
@@ -336,6 +361,9 @@ class Learner:
             batches: queue.Queue = queue.Queue(maxsize=1)
             decoder = threading.Thread(target=self._decode_loop, args=(inbox, batches), name="decoder", daemon=True)
             decoder.start()
+            curves = UpdateLog(self.role, self.cfg.metrics_path.format(run=self.run, role=self.role),
+                               None if not self.cfg.tensorboard_dir
+                               else self.cfg.tensorboard_dir.format(run=self.run, role=self.role))
             try:
                 while not self.stop.is_set():
                     ready = self._next_batch(batches, decoder)
@@ -358,11 +386,14 @@ class Learner:
                     latest["bytes"] = params_message(self.role, state, version, checkpoint_id)
                     publisher.put(latest["bytes"])
                     self.counters["version"] = version
+                    m = jax.device_get(metrics)  # scalars; the params above are already on the host
+                    self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
+                    curves.add(self.metrics, [trajectory[2] for trajectory, _ in ready.items], self.batch_lags, steps)
+                    if self.counters["updates"] % self.cfg.log_every == 0:
+                        curves.write(int(state.update_step), version, env_steps, self.counters)
                     if self.counters["updates"] % 10 == 1:
-                        m = jax.device_get(metrics)
-                        self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
                         log.info("%s v%d  value loss %.3f  kl %.4f  terrain %s", self.role, version,
-                                 float(m["loss/value"]), float(m["ppo/approx_kl"]),
+                                 self.metrics["loss/value"], self.metrics["ppo/approx_kl"],
                                  self.terrain_summary().get("level_share", "-"))
             finally:
                 self.stop.set()  # ends the decoder thread too
@@ -370,6 +401,7 @@ class Learner:
                     self.save(state, env_steps, None, checkpoint_id)
                 inbox.close()
                 decoder.join(timeout=5.0)
+                curves.close()
                 for entity in (token, status, params_queryable, subscriber, publisher):
                     entity.undeclare()
         log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
@@ -411,7 +443,7 @@ class Learner:
                     items.append(trajectory)
                 continue
             try:
-                batch = Batch(items, self.place(_concat([trajectory for trajectory, _ in items])))
+                batch = Batch(items, self.place(_concat([trajectory[:2] for trajectory, _ in items])))
             except ValueError as err:
                 self.rejected("join_error", f"{len(items)} trajectories: {err}")
                 items = []
@@ -423,6 +455,56 @@ class Learner:
                     break
                 except queue.Full:
                     continue
+
+
+class UpdateLog:
+    """A learner's curves: each line pools the updates since the last one (their PPO metrics
+    averaged, under `<role>/`; the rollout statistics of their trajectories pooled as the fused
+    trainer pools its iterations, sim/stats.py), with the policy lag and learned env-steps/s."""
+
+    def __init__(self, role: str, path: str, tensorboard_dir: str | None):
+        self.role = role
+        self.out = MetricsLog(path, tensorboard_dir)
+        self._reset()
+
+    def _reset(self):
+        self.start = time.perf_counter()
+        self.updates, self.steps, self.ppo, self.lags = 0, 0, {}, []
+        self.rollouts, self.pooled, self.skipped = 0, None, 0
+
+    def add(self, ppo_metrics: dict[str, float], rollout_stats: list[dict[str, float]], lags: list[int], steps: int):
+        self.updates += 1
+        self.steps += steps
+        self.lags.extend(lags)
+        for k, v in ppo_metrics.items():
+            self.ppo[k] = self.ppo.get(k, 0.0) + v
+        for st in rollout_stats:
+            if not st or (self.pooled is not None and st.keys() != self.pooled.keys()):
+                self.skipped += 1  # an actor without stats, or of another terrain: not pooled
+                continue
+            self.pooled = window_sum(self.pooled, st)
+            self.rollouts += 1
+
+    def write(self, update_step: int, version: int, env_steps: int, counters: dict):
+        if not self.updates:
+            return
+        elapsed = time.perf_counter() - self.start
+        row = summarize(window_mean(self.pooled, self.rollouts)) if self.pooled is not None else {}
+        row.update({f"{self.role}/{k}": v / self.updates for k, v in self.ppo.items()})
+        lags = sorted(self.lags)
+        row.update({
+            "iteration": update_step, "update_step": update_step, "version": version, "env_steps": env_steps,
+            "env_steps_per_s": self.steps / elapsed if elapsed > 0 else float("nan"),
+            "policy_lag/median": lags[len(lags) // 2] if lags else float("nan"),
+            "policy_lag/max": lags[-1] if lags else float("nan"),
+            "rollouts": self.rollouts, "rollouts_without_stats": self.skipped,
+            "dropped_stale": counters.get("dropped_stale", 0), "time": time.time(),
+        })
+        self.out.write(row, step=update_step)
+        self._reset()
+
+    def close(self):
+        self.out.close()
 
 
 def _concat(items: list[tuple]) -> tuple:

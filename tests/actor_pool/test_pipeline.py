@@ -13,6 +13,7 @@ import time
 import pytest
 
 from services.common import keys, wire
+from services.common.metrics_log import read_jsonl
 from services.common.plumbing import query_status
 from services.common.zenoh_session import ZenohConfig, open_session
 from tests.league_db.conftest import ROOT, free_port
@@ -43,6 +44,8 @@ layouts_per_level = 4
 spawn_pairs = 4
 [learner]
 checkpoint_dir = "{tmp}/learner_{{role}}"
+metrics_path = "{tmp}/learner_{{role}}/metrics.jsonl"
+tensorboard_dir = "{tmp}/tensorboard/learner_{{role}}"
 checkpoint_every = 2
 max_truncated = 8
 max_policy_lag = 8
@@ -158,6 +161,28 @@ def test_trajectories_reach_the_learners_and_new_params_come_back(stack):
 
     roles = {c["role"] for c in LeagueClient(stack.session, "t").checkpoints()}
     assert roles == {"predator", "prey"}  # registered every 2 updates
+    # Each learner's curves: its PPO metrics, the pooled outcomes, speeds and reward terms of
+    # the rollouts it learned from (sent in each trajectory's meta), the lag, the env-steps/s.
+    for role in ("predator", "prey"):
+        rows = read_jsonl(stack.tmp / f"learner_{role}" / "metrics.jsonl")
+        assert rows, logs(stack)
+        row = rows[-1]
+        for key in (f"{role}/ppo/action_std", f"{role}/loss/value", "planar_speed/predator", "planar_speed/prey",
+                    f"reward/{role}/shaping/instinct", "episodes", "policy_lag/median", "env_steps_per_s"):
+            assert key in row, (key, sorted(row))
+        assert row["rollouts"] >= 1 and row["rollouts_without_stats"] == 0
+        assert 0 <= row["policy_lag/median"] <= 8 and row["env_steps"] >= 4 * 8
+        assert any(p.name.startswith("events.out.tfevents") for p in (stack.tmp / "tensorboard" / f"learner_{role}").iterdir())
+
+
+def test_curves_reads_the_service_run_like_a_fused_one(stack):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import curves
+
+    rows = curves.load_run(stack.tmp)
+    assert rows and "prey/ppo/action_std" in rows[-1] and "predator/ppo/action_std" in rows[-1]
+    table = curves.table(rows, 3)
+    assert "action std (prey)" in table and "policy lag" in table
 
 
 def test_a_killed_learner_resumes_from_its_checkpoint_and_versions_keep_increasing(stack):

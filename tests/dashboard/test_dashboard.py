@@ -142,3 +142,28 @@ def test_the_dashboard_binds_nothing_but_loopback(tmp_path):
         assert proc.wait(timeout=60) == 0
     alive = [p for p in server_pids if pathlib.Path(f"/proc/{p}").exists()]
     assert not alive, "the Rerun server outlived the dashboard"
+
+
+def test_the_dashboard_follows_the_run_folders_curves(tmp_path):
+    from services.common.metrics_log import MetricsLog
+    from services.dashboard.app import CurveFiles, curve_points
+
+    files = CurveFiles(tmp_path)
+    assert list(files.new_rows()) == []  # nothing written yet
+    with MetricsLog(tmp_path / "learner_prey" / "metrics.jsonl") as log:
+        log.write({"time": 1.0, "prey_win_rate": 0.4, "planar_speed/prey": 0.7, "prey/ppo/action_std": 1.1,
+                   "policy_lag/median": 1, "locomotion_failure_rate": float("nan")}, step=1)
+    with open(tmp_path / "learner_prey" / "metrics.jsonl", "a") as f:
+        f.write('{"time": 2.0, "prey_win')  # a line still being written
+    (evaluator := tmp_path / "evaluator").mkdir()
+    (evaluator / "metrics.jsonl").write_text('{"time": 1.5, "nash_value": 0.55, "latest/prey/rating": 0.2}\n')
+    rows = list(files.new_rows())
+    assert [source for source, _ in rows] == ["learner_prey", "evaluator"]
+    points = curve_points(*rows[0])
+    assert points == {"curves/game/prey/prey_win_rate": 0.4, "curves/game/prey/planar_speed/prey": 0.7,
+                      "curves/ppo/prey/ppo/action_std": 1.1, "curves/ppo/prey/policy_lag": 1.0}  # NaN left out
+    assert curve_points(*rows[1]) == {"curves/league/nash_value": 0.55, "curves/league/latest/prey/rating": 0.2}
+    with open(tmp_path / "learner_prey" / "metrics.jsonl", "a") as f:
+        f.write('_rate": 0.5}\n')  # the line is complete now: read once, from where the last look stopped
+    assert [row["prey_win_rate"] for _, row in files.new_rows()] == [0.5]
+    assert list(files.new_rows()) == []

@@ -37,6 +37,10 @@ def test_every_shipped_profile_validates(name):
     ('[deploy]\nplatform = "gpu"\n[deploy.mps_thread_percentage]\nactor_pool = 80\n', "needs deploy.mps = true"),
     ('[deploy]\nplatform = "gpu"\nmps = true\n[deploy.mps_thread_percentage]\nactor_pool = 120\n',
      "mps_thread_percentage.actor_pool must be in 0..100"),
+    ('[env.actuators]\nkp = -25.0\n', "actuators.kp must be a positive number"),
+    ('[env.reward.prey]\ncatch = 50.0\n', "env.reward.prey.'catch'"),
+    ('[env]\nspawn_max_separation_m = 1.0\n', "spawn_max_separation_m 1.0 must be at least"),
+    ('[env.arena]\nhalf_size_m = 0.5\n', "leaves no room"),
 ])
 def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
     path = tmp_path / "p.toml"

@@ -36,6 +36,8 @@ episodes_per_cell = 2
 spread = 2
 steps_per_check = 25
 state_dir = "{tmp}/evaluator"
+metrics_path = "{tmp}/evaluator/metrics.jsonl"
+tensorboard_dir = "{tmp}/tensorboard/evaluator"
 recordings_dir = "{tmp}/recordings"
 record_every = 2
 [matchmaking]
@@ -86,6 +88,15 @@ def test_two_rounds_fill_the_2x2_matrix_and_rate_every_checkpoint(league):
     results = client.matches(source="evaluation")
     assert all(r["seeds"][:2] in ([0, 0], [0, 1]) for r in results) and len(results) == 4
     assert json.loads((tmp / "evaluator" / "state.json").read_text())["round"] == 2
+    # The evaluator's curves: one line per round with the Nash value and each role's rating curve.
+    rows = [json.loads(line) for line in (tmp / "evaluator" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["round"] for r in rows] == [1, 2]
+    for r in rows:
+        assert 0 <= r["nash_value"] <= 1 and r["checkpoints/predator"] == 2
+        for role in ("predator", "prey"):
+            assert r[f"latest/{role}/checkpoint"] == ids[role][-1]
+            assert r[f"best/{role}/checkpoint"] in ids[role] and r[f"latest/{role}/rating_se"] > 0
+    assert any(p.name.startswith("events.out.tfevents") for p in (tmp / "tensorboard" / "evaluator").iterdir())
     # round 0 was recorded (record_every = 2): one MCAP file, listed with its match
     recorded = [r for r in results if r["recording"]]
     assert len(recorded) == 1 and pathlib.Path(recorded[0]["recording"]).is_file()

@@ -10,7 +10,8 @@ import jax
 import numpy as np
 
 from services.common import wire
-from services.learner.service import Learner, load_learner_file
+from services.common.metrics_log import read_jsonl
+from services.learner.service import Learner, UpdateLog, load_learner_file
 from sim import compact
 
 
@@ -128,3 +129,32 @@ def test_a_decoder_that_ended_on_stop_is_a_stop_and_one_that_died_is_an_error(tm
     batches.put("ready")
     assert learner._next_batch(batches, ended) == "ready"
     assert learner.counters["wait_s"] >= 1.0  # the two empty waits of 0.5 s
+
+
+def test_rollout_stats_in_the_meta_reach_the_learners_curves_and_bad_ones_are_counted(tmp_path):
+    learner = _learner(tmp_path)
+    stats = {"episodes/caught": 2.0, "episodes/timeout": 1.0, "episodes/safe_zone": 0.0, "episodes/pred_fell": 1.0,
+             "episodes/prey_fell": 0.0, "cap/steps": 12.0, "planar_speed/prey": 0.5}
+
+    def with_meta(meta, version):
+        msg = wire.decode(_payload(learner, version))
+        return wire.encode(wire.Message("trajectory", "prey", msg.arrays, param_version=version, actor_id="a", meta=meta))
+
+    good = learner.decode("k", with_meta({"rollout_stats": stats}, 1))
+    assert good[0][2] == stats
+    bad = learner.decode("k", with_meta({"rollout_stats": {"planar_speed/prey": float("nan")}}, 2))
+    assert bad[0][2] == {} and learner.rejected.snapshot() == {"bad_rollout_stats": 1}
+    assert learner.decode("k", with_meta({}, 3))[0][2] == {}  # an actor that sends none
+
+    log = UpdateLog("prey", str(tmp_path / "m" / "metrics.jsonl"), str(tmp_path / "tb"))
+    log.add({"ppo/action_std": 1.0, "loss/value": 2.0}, [stats, {}], [1, 3], steps=12)
+    log.add({"ppo/action_std": 2.0, "loss/value": 4.0}, [dict(stats, **{"planar_speed/prey": 1.5})], [2], steps=12)
+    log.write(update_step=7, version=9, env_steps=24, counters={"dropped_stale": 1})
+    log.close()
+    (row,) = read_jsonl(tmp_path / "m" / "metrics.jsonl")
+    assert row["prey/ppo/action_std"] == 1.5 and row["prey/loss/value"] == 3.0
+    assert row["episodes/caught"] == 4.0 and row["planar_speed/prey"] == 1.0  # counts add, others average
+    assert row["prey_win_rate"] == 2 / 6 and row["locomotion_failure_rate"] == 2 / 8
+    assert row["policy_lag/median"] == 2 and row["policy_lag/max"] == 3
+    assert row["rollouts"] == 2 and row["rollouts_without_stats"] == 1 and row["iteration"] == 7
+    assert any(p.name.startswith("events.out.tfevents") for p in (tmp_path / "tb").iterdir())

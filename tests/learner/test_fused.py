@@ -8,6 +8,7 @@ import pytest
 
 from services.common.config import ConfigError, load_toml
 from services.learner import fused
+from sim import stats
 from tests.league_db.conftest import ROOT
 
 
@@ -57,9 +58,9 @@ def test_a_log_line_sums_counts_and_averages_the_rest_over_its_window():
                 "cap/episodes/timeout": jnp.float32(timeout), "cap/steps": jnp.float32(cap_steps),
                 "cap/reward/prey/shaping": jnp.float32(shaping), "prey/loss/value": jnp.float32(loss)}
 
-    total = fused.window_sum(None, iteration(3, 0, 100, 0.2, 1.0))
-    total = fused.window_sum(total, iteration(1, 60, 300, 0.6, 3.0))
-    row = fused.summarize(fused.window_mean({k: float(v) for k, v in total.items()}, 2))
+    total = stats.window_sum(None, iteration(3, 0, 100, 0.2, 1.0))
+    total = stats.window_sum(total, iteration(1, 60, 300, 0.6, 3.0))
+    row = stats.summarize(stats.window_mean({k: float(v) for k, v in total.items()}, 2))
     assert row["episodes/pred_fell"] == 4 and row["episodes/timeout"] == 60 and row["episodes"] == 64
     assert row["cap/episodes/timeout"] == 60 and row["cap/steps"] == 400
     assert row["locomotion_failure_rate"] == 4 / 64  # not the mean of the rollouts' 1.0 and 1/61

@@ -42,6 +42,60 @@ def rate(hits: int, total: int) -> dict:
             "hits": hits, "ci95": list(wilson_interval(hits, total))}
 
 
+def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, deterministic: bool,
+                        level: int = 0) -> dict:
+    """`rounds` fresh resets of `env` (one episode per lane each, from step 0) with one policy per
+    role -> outcome counts, rates with intervals, mean length and each role's mean planar speed."""
+    import jax
+    import numpy as np
+
+    from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
+    from sim.rollout import make_match_runner
+    from sim.scene import ROLES
+
+    # The match runner plays `groups` param sets side by side (leading axis); here one pair.
+    params = {role: jax.tree_util.tree_map(lambda x: x[None], params_by_role[role]) for role in ROLES}
+    run = jax.jit(make_match_runner(env, networks, groups=1, deterministic=deterministic))
+    counts = {o.name.lower(): 0 for o in Outcome if o != Outcome.NONE}
+    unfinished, lengths, speed_sums = 0, [], np.zeros(len(ROLES))
+    key = jax.random.PRNGKey(seed)
+    start = time.perf_counter()
+    for r in range(rounds):
+        key, k_reset, k_run = jax.random.split(key, 3)
+        state = env.reset(k_reset, level_cap=level, random_start=False)
+        _, res = run(params, state, k_run)
+        res = jax.device_get(res)
+        finished = np.asarray(res.finished)
+        unfinished += int((~finished).sum())
+        for o in Outcome:
+            if o != Outcome.NONE:
+                counts[o.name.lower()] += int(((np.asarray(res.outcome) == o) & finished).sum())
+        lengths.extend(np.asarray(res.length)[finished].tolist())
+        speed_sums += np.asarray(res.planar_speed_sum)[finished].sum(0)
+        print(f"round {r + 1}/{rounds}: {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
+    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
+    episodes = sum(counts.values())
+    return {
+        "episodes": episodes, "unfinished": unfinished, "counts": counts,
+        "mean_length_steps": float(np.mean(lengths)) if lengths else float("nan"),
+        "locomotion_failure": rate(count(FALLS), episodes),
+        "prey_win": rate(count(PREY_WINS), count(DECIDED)),
+        # Per-step means over every step of the finished episodes.
+        "planar_speed_mps": {role: float(speed_sums[i] / max(sum(lengths), 1)) for i, role in enumerate(ROLES)},
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def report(name: str, result: dict) -> None:
+    print(f"{name}: {result['episodes']} episodes ({result['unfinished']} unfinished), "
+          f"mean length {result['mean_length_steps']:.0f} steps")
+    print("  outcomes: " + ", ".join(f"{k} {v}" for k, v in result["counts"].items()))
+    for key in ("locomotion_failure", "prey_win"):
+        r = result[key]
+        print(f"  {key}: {r['rate']:.3f} ± {r['stderr']:.3f} (of {r['n']}; 95% {r['ci95'][0]:.3f}-{r['ci95'][1]:.3f})")
+    print("  mean planar speed: " + ", ".join(f"{k} {v:.2f} m/s" for k, v in result["planar_speed_mps"].items()))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")
@@ -57,14 +111,11 @@ def main(argv=None):
         parser.error("--num-envs and --rounds must be at least 1")
 
     import jax
-    import numpy as np
 
     from services.common import checkpoint
     from services.common import config as config_lib
     from services.learner.fused import FusedConfig, FusedTrainer
     from sim.networks import policy_params
-    from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
-    from sim.rollout import make_match_runner
     from sim.scene import ROLES
 
     run_dir = pathlib.Path(args.run_dir)
@@ -92,47 +143,12 @@ def main(argv=None):
     if args.level is not None and not 0 <= args.level < levels:
         parser.error(f"--level {args.level}: this terrain has levels 0 .. {levels - 1}")
     level = args.level if args.level is not None else int(metadata.get("curriculum", {}).get("level", 0))
-    # The match runner plays `groups` param sets side by side (leading axis); here one pair.
-    params = {role: jax.tree_util.tree_map(lambda x: x[None], policy_params(learners[role].params)) for role in ROLES}
-    run = jax.jit(make_match_runner(trainer.env, trainer.networks, groups=1, deterministic=args.deterministic))
-
-    counts = {o.name.lower(): 0 for o in Outcome if o != Outcome.NONE}
-    unfinished, lengths, speed_sums = 0, [], np.zeros(len(ROLES))
-    key = jax.random.PRNGKey(args.seed)
-    start = time.perf_counter()
-    for r in range(args.rounds):
-        key, k_reset, k_run = jax.random.split(key, 3)
-        state = trainer.env.reset(k_reset, level_cap=level, random_start=False)
-        _, res = run(params, state, k_run)
-        res = jax.device_get(res)
-        finished = np.asarray(res.finished)
-        unfinished += int((~finished).sum())
-        for o in Outcome:
-            if o != Outcome.NONE:
-                counts[o.name.lower()] += int(((np.asarray(res.outcome) == o) & finished).sum())
-        lengths.extend(np.asarray(res.length)[finished].tolist())
-        speed_sums += np.asarray(res.planar_speed_sum)[finished].sum(0)
-        print(f"round {r + 1}/{args.rounds}: {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
-
-    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
-    episodes, decided = sum(counts.values()), count(DECIDED)
-    result = {
-        "checkpoint": last.name, "iteration": metadata["iteration"], "obs": cfg.env.obs, "terrain": cfg.env.terrain,
-        "level_cap": level, "deterministic": args.deterministic, "episodes": episodes, "unfinished": unfinished,
-        "counts": counts, "mean_length_steps": float(np.mean(lengths)) if lengths else float("nan"),
-        "locomotion_failure": rate(count(FALLS), episodes),
-        "prey_win": rate(count(PREY_WINS), decided),
-        # Per-step means over every step of the finished episodes.
-        "planar_speed_mps": {role: float(speed_sums[i] / max(sum(lengths), 1)) for i, role in enumerate(ROLES)},
-        "seconds": time.perf_counter() - start,
-    }
-    print(f"{last.name}: {cfg.env.obs} on {cfg.env.terrain} level cap {level}, {episodes} episodes "
-          f"({unfinished} unfinished), mean length {result['mean_length_steps']:.0f} steps")
-    print("  outcomes: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    for name in ("locomotion_failure", "prey_win"):
-        r = result[name]
-        print(f"  {name}: {r['rate']:.3f} ± {r['stderr']:.3f} (of {r['n']}; 95% {r['ci95'][0]:.3f}-{r['ci95'][1]:.3f})")
-    print("  mean planar speed: " + ", ".join(f"{k} {v:.2f} m/s" for k, v in result["planar_speed_mps"].items()))
+    params = {role: policy_params(learners[role].params) for role in ROLES}
+    played = play_whole_episodes(trainer.env, trainer.networks, params, args.rounds, args.seed,
+                                 args.deterministic, level)
+    result = {"checkpoint": last.name, "iteration": metadata["iteration"], "obs": cfg.env.obs,
+              "terrain": cfg.env.terrain, "level_cap": level, "deterministic": args.deterministic, **played}
+    report(f"{last.name} ({cfg.env.obs} on {cfg.env.terrain}, level cap {level})", result)
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(result, indent=1))
     return 0

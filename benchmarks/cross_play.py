@@ -1,0 +1,102 @@
+"""Cross-play: one run's predator against another run's prey, whole episodes from fresh resets
+(issue 26: the league's final predator against the same-era baseline's final prey, and the
+reverse).
+
+    python3 benchmarks/cross_play.py --predator runs/gpu/learner_predator/step-0000002800.ckpt \\
+        --prey .gpu_runs/fused/checkpoints/iter-00001000.prey.ckpt --num-envs 1024 --json cross.json
+
+A checkpoint is any file the project writes for one role: a learner's `step-*.ckpt`, a fused
+trainer's `iter-*.<role>.ckpt`, or a league blob. The game (`[env]`) comes from the predator's
+checkpoint metadata (a fused checkpoint's config, a learner's `env`), or from --config; the two
+checkpoints must carry the same `sim_version` (the game's settings), unless --allow-other-games.
+Writes the outcome counts and rates with 95% Wilson intervals (checkpoint_outcomes.py's format,
+plus both checkpoints' names and games).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.checkpoint_outcomes import play_whole_episodes, report  # noqa: E402
+from services.common import config as config_lib  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvFile:
+    env: config_lib.EnvSection = config_lib.EnvSection()
+
+
+def env_section_of(metadata: dict, config: str | None):
+    """The [env] a checkpoint was trained in (or the profile's, with --config)."""
+    if config is not None:
+        return config_lib.load_toml(EnvFile, config, only=("env",)).env
+    mapping = metadata.get("env") or (metadata.get("config") or {}).get("env")
+    if mapping is None:
+        raise SystemExit("the predator's checkpoint names no game ([env]); pass --config PROFILE")
+    return config_lib.from_mapping(EnvFile, {"env": mapping}).env
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--predator", required=True, help="the predator's checkpoint file")
+    parser.add_argument("--prey", required=True, help="the prey's checkpoint file")
+    parser.add_argument("--config", help="take [env] from this profile instead of the predator's checkpoint")
+    parser.add_argument("--num-envs", type=int, default=1024, help="lanes per round (one episode each)")
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--deterministic", action="store_true", help="the policies' mean actions")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--allow-other-games", action="store_true",
+                        help="play even when the checkpoints' sim_version differ")
+    parser.add_argument("--json")
+    args = parser.parse_args(argv)
+    if args.num_envs < 1 or args.rounds < 1:
+        parser.error("--num-envs and --rounds must be at least 1")
+    paths = {"predator": pathlib.Path(args.predator), "prey": pathlib.Path(args.prey)}
+    for role, path in paths.items():
+        if not path.is_file():
+            parser.error(f"--{role} {path}: no such file")
+
+    import jax
+
+    from services.common import checkpoint
+    from sim.networks import networks_for, policy_params
+
+    metadata = {}
+    for role, path in paths.items():
+        try:
+            metadata[role] = checkpoint.metadata_of(path)
+        except Exception as err:  # noqa: BLE001  any unreadable file: say which
+            raise SystemExit(f"--{role} {path}: not a checkpoint ({err})") from None
+        if metadata[role].get("role", role) != role:
+            raise SystemExit(f"--{role} {path} is a {metadata[role]['role']} checkpoint")
+    versions = {role: m.get("sim_version") for role, m in metadata.items()}
+    if None not in versions.values() and len(set(versions.values())) > 1 and not args.allow_other_games:
+        raise SystemExit(f"the checkpoints come from different games: {versions} (--allow-other-games plays anyway)")
+    section = env_section_of(metadata["predator"], args.config)
+    env = section.make(args.num_envs)
+    networks = networks_for(env)
+    template = policy_params(networks.init(jax.random.PRNGKey(0)))
+    params = {}
+    for role, path in paths.items():
+        try:
+            params[role] = checkpoint.policy_params_from_blob(template, path.read_bytes())
+        except checkpoint.CheckpointError as err:
+            raise SystemExit(f"--{role} {path}: {err}") from None
+    played = play_whole_episodes(env, networks, params, args.rounds, args.seed, args.deterministic)
+    result = {"predator": str(paths["predator"]), "prey": str(paths["prey"]), "sim_version": versions,
+              "game": env.config.sim_version, "deterministic": args.deterministic, **played}
+    report(f"{paths['predator'].name} vs {paths['prey'].name}", result)
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

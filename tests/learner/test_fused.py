@@ -46,6 +46,28 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [2, 3]
     assert rows[1]["cap/steps"] == 4 * 8
+    assert "reward/prey/regularization/torque" in rows[1] and "collided/predator" in rows[1]  # per-term means
+    assert any(p.name.startswith("events.out.tfevents") for p in (run_dir / "tensorboard").iterdir())
+
+    # Cross-play of two checkpoints of the same game: whole episodes, counted and rated.
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import cross_play
+
+    ckpt = run_dir / "checkpoints"
+    out = tmp_path / "cross.json"
+    cross_play.main(["--predator", str(ckpt / "iter-00000003.predator.ckpt"), "--prey",
+                     str(ckpt / "iter-00000001.prey.ckpt"), "--num-envs", "2", "--json", str(out)])
+    played = json.loads(out.read_text())
+    assert played["episodes"] == 2 == sum(played["counts"].values()) and played["unfinished"] == 0
+    assert len(set(played["sim_version"].values())) == 1 and "ci95" in played["locomotion_failure"]
+    # A prey of another game is refused (its sim_version differs).
+    from services.common import checkpoint
+
+    other = tmp_path / "other.prey.ckpt"
+    checkpoint.save(other, learners["prey"], {**checkpoint.metadata_of(ckpt / "iter-00000001.prey.ckpt"),
+                                              "sim_version": "pounce-sim-1+another"})
+    with pytest.raises(SystemExit, match="different games"):
+        cross_play.main(["--predator", str(ckpt / "iter-00000003.predator.ckpt"), "--prey", str(other)])
 
 
 def test_a_log_line_sums_counts_and_averages_the_rest_over_its_window():

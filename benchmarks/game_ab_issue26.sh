@@ -1,32 +1,39 @@
 #!/usr/bin/env bash
 # Issue 26's first A/B of the game's settings (benchmarks/game_ab.py): arms of the fused trainer
-# side by side on one card, flat arena, privileged, 2048 envs each, seeds 0 and 1, every first
-# episode at a random step. Two sets of four arms, one device call each, after
-# benchmarks/gpu_session.sh:
-#   bash benchmarks/game_ab_issue26.sh a|b OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
-# Set a: baseline, lambda 0.5, std cap 1.2, all of set a and b's changes combined.
-# Set b: lambda 0.25, IsaacLab's DC motor, collision termination, a 15 m arena.
-# (MAX_ITERATIONS: the other set's common iteration, so both sets compare at equal iterations.)
-# OUT_DIR/ab_<set>.tar.gz holds every run's metrics, outcomes and logs (no checkpoints).
+# side by side on one card, flat arena, privileged, 2048 envs each, every first episode at a
+# random step. Eight runs per device call, after benchmarks/gpu_session.sh:
+#   [SEEDS="0 1"] bash benchmarks/game_ab_issue26.sh a|b|all OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
+# Set a: baseline, lambda 0.5, std cap 1.2, the combination (lambda 0.5, DC motor, std cap,
+# collision termination). Set b: lambda 0.25, IsaacLab's DC motor, collision termination, a 15 m
+# arena. a and b run seeds 0 and 1 (4 arms x 2 seeds); all runs the eight arms once per seed in
+# SEEDS (default 0). MAX_ITERATIONS: another call's common iteration, so that calls compare at
+# equal iterations. OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs
+# (no checkpoints).
 set -uo pipefail
 set_name=$1 out=$2 budget=${3:-545} iterations=${4:-100000}
+seeds=${SEEDS:-}
 both() {  # KEY=VALUE for both roles' reward weights
   echo "env.reward.predator.$1 env.reward.prey.$1"
 }
 motor="env.actuators.kp=25.0 env.actuators.torque_limit_nm=[23.5,23.5,23.5] env.actuators.velocity_limit_rad_s=30.0"
+# shellcheck disable=SC2046,SC2086
+set_a=(--arm baseline
+       --arm lambda_0.5 $(both instinct_lambda_s_per_m=0.5)
+       --arm std_cap_1.2 ppo.max_action_std=1.2
+       --arm combined $(both instinct_lambda_s_per_m=0.5) $motor ppo.max_action_std=1.2 env.collision_termination=true)
+# shellcheck disable=SC2046,SC2086
+set_b=(--arm lambda_0.25 $(both instinct_lambda_s_per_m=0.25)
+       --arm isaaclab_motor $motor
+       --arm collision_termination env.collision_termination=true
+       --arm arena_15m env.arena.half_size_m=7.5)
 case $set_name in
-  # shellcheck disable=SC2046,SC2086
-  a) arms=(--arm baseline
-           --arm lambda_0.5 $(both instinct_lambda_s_per_m=0.5)
-           --arm std_cap_1.2 ppo.max_action_std=1.2
-           --arm combined $(both instinct_lambda_s_per_m=0.5) $motor ppo.max_action_std=1.2 env.collision_termination=true) ;;
-  # shellcheck disable=SC2046,SC2086
-  b) arms=(--arm lambda_0.25 $(both instinct_lambda_s_per_m=0.25)
-           --arm isaaclab_motor $motor
-           --arm collision_termination env.collision_termination=true
-           --arm arena_15m env.arena.half_size_m=7.5) ;;
-  *) echo "set a or b" >&2; exit 2 ;;
+  a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
+  b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
+  all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
+  *) echo "set a, b or all" >&2; exit 2 ;;
 esac
-python3 benchmarks/game_ab.py --out "/tmp/ab_$set_name" --budget-s "$budget" --num-envs 2048 --seeds 0 1 --mps \
+tag="${set_name}_s${seeds// /}"
+# shellcheck disable=SC2086
+python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --num-envs 2048 --seeds $seeds --mps \
   --max-iterations "$iterations" --common env.random_episode_start=true "${arms[@]}" \
-  --pack "$out/ab_$set_name.tar.gz"
+  --pack "$out/ab_$tag.tar.gz"

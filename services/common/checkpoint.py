@@ -38,6 +38,15 @@ def to_bytes(state: Any, metadata: dict[str, Any]) -> bytes:
     )
 
 
+def policy_to_bytes(policy_params: Any, metadata: dict[str, Any]) -> bytes:
+    """A league blob: only the acting part of a learner's state (`sim.networks.policy_params`),
+    in the checkpoint format, which `policy_params_from_blob` reads like a whole checkpoint.
+    The league plays its checkpoints and never resumes from them (a learner resumes from its
+    own files), so the critic and the optimiser state stay local: 1.5 MB instead of 9.1 MB for
+    a privileged Go2 policy."""
+    return to_bytes({"params": policy_params}, {**metadata, "contents": "policy"})
+
+
 def _restore(data: bytes) -> dict[str, Any]:
     try:
         raw = flax.serialization.msgpack_restore(data)
@@ -67,7 +76,11 @@ def from_bytes(target: Any, data: bytes) -> tuple[Any, dict[str, Any]]:
 def metadata_of(path: str | os.PathLike) -> dict[str, Any]:
     """A checkpoint file's metadata (its config, iteration, ...) without a target to shape its
     state by: what a reader needs to build that target."""
-    return json.loads(_restore(pathlib.Path(path).read_bytes())["metadata"])
+    return metadata_of_bytes(pathlib.Path(path).read_bytes())
+
+
+def metadata_of_bytes(data: bytes) -> dict[str, Any]:
+    return json.loads(_restore(data)["metadata"])
 
 
 def policy_params_from_blob(template: Any, data: bytes) -> Any:

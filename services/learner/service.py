@@ -195,7 +195,8 @@ class Learner:
         checkpoint_id = parent_id
         if league is not None:
             try:
-                blob = checkpoint.to_bytes(state, {"role": self.role, "update_step": step, **self.game_metadata()})
+                blob = checkpoint.policy_to_bytes(policy_params(state.params),
+                                                  {"role": self.role, "update_step": step, **self.game_metadata()})
                 checkpoint_id = league.register_checkpoint(self.role, step, env_steps, blob, parent_id or None)["id"]
                 self.counters["checkpoints_registered"] += 1
             except (LeagueError, LeagueUnavailable) as err:

@@ -91,3 +91,10 @@ def test_policy_params_come_out_of_a_blob_exactly_and_a_wrong_blob_is_refused(le
     other = policy_params(PolicyNetworks(actor_obs_size=6, critic_obs_size=7, action_size=3).init(jax.random.PRNGKey(0)))
     with pytest.raises(checkpoint.CheckpointError):
         checkpoint.policy_params_from_blob(other, blob)
+    # The league's policy-only blob reads back the same, at a sixth of the whole state's bytes.
+    policy_blob = checkpoint.policy_to_bytes(want, {"role": "predator"})
+    again = checkpoint.policy_params_from_blob(template, policy_blob)
+    for a, b in zip(jax.tree_util.tree_leaves(want), jax.tree_util.tree_leaves(again)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert len(policy_blob) < len(blob) / 3
+    assert checkpoint.metadata_of_bytes(policy_blob)["contents"] == "policy"

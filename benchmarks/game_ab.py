@@ -95,6 +95,14 @@ def stop_all(procs: dict[str, subprocess.Popen], grace_s: float) -> None:
             p.wait()
 
 
+def pack(out: pathlib.Path, target: str) -> None:
+    """OUT without checkpoints (and the MPS folders) as a tar.gz at `target`, written atomically."""
+    tmp = f"{target}.tmp"
+    with tarfile.open(tmp, "w:gz") as tar:
+        tar.add(out, arcname=out.name, filter=lambda t: None if "/checkpoints" in t.name or "/mps" in t.name else t)
+    os.replace(tmp, target)
+
+
 def pooled(results: list[dict]) -> dict:
     """Outcome counts of several runs (seeds) of one arm, summed, with their rates."""
     from sim.outcome import DECIDED, FALLS, PREY_WINS
@@ -131,7 +139,8 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=1024, help="whole episodes per run (one per lane)")
     parser.add_argument("--mps", action="store_true", help="run the processes under a CUDA MPS daemon of their own")
     parser.add_argument("--memory", type=float, default=0.9, help="the share of the card's memory all runs split")
-    parser.add_argument("--pack", help="write a tar.gz of OUT without checkpoints here")
+    parser.add_argument("--pack", help="write a tar.gz of OUT without checkpoints here (also every 90 s of "
+                                        "training, so a call cut short still brings the curves back)")
     args = parser.parse_args(argv)
     start = time.monotonic()
     arms = parse_arms(args.arm)
@@ -169,12 +178,16 @@ def main(argv=None) -> int:
                                            start_new_session=True)
         train_until = start + args.budget_s - args.eval_reserve_s
         next_report = time.monotonic() + 30
+        next_pack = time.monotonic() + 90
         while time.monotonic() < train_until and any(p.poll() is None for p in procs.values()):
             time.sleep(1.0)
             if time.monotonic() >= next_report:
                 next_report += 30
                 row = {n: (last_metrics(out / n) or {}).get("iteration") for n in runs}
                 print(f"[{time.monotonic() - start:4.0f} s] iterations: {row}", flush=True)
+            if args.pack and time.monotonic() >= next_pack:
+                next_pack += 90
+                pack(out, args.pack)
         stop_all(procs, grace_s=40.0)
         train_s = time.monotonic() - start
         exits = {n: p.returncode for n, p in procs.items()}
@@ -235,8 +248,7 @@ def main(argv=None) -> int:
               f"{pw['ci95'][0]:6.3f}-{pw['ci95'][1]:5.3f} {s['planar_speed_mps']['predator']:6.2f} "
               f"{s['planar_speed_mps']['prey']:6.2f}  per seed {['%.2f' % x for x in s['prey_win_per_seed']]}")
     if args.pack:
-        with tarfile.open(args.pack, "w:gz") as tar:
-            tar.add(out, arcname=out.name, filter=lambda t: None if "/checkpoints" in t.name or "/mps" in t.name else t)
+        pack(out, args.pack)
         print(f"packed {args.pack}: {os.path.getsize(args.pack)} bytes")
     return 0
 

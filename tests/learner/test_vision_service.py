@@ -31,7 +31,8 @@ def test_a_vision_trajectory_travels_and_trains_the_estimator_on_the_learner(tmp
     file = load_learner_file(None, {**SHARED, "learner.max_truncated": 8, "ppo.minibatches": 2,
                                     "estimator.minibatches": 2, "learner.checkpoint_dir": str(tmp_path / "ckpt")})
     learner = Learner(file, "prey")
-    (c, v), lag = learner.parse("k", payload, version=1)
+    (c, v, stats), lag = learner.parse("k", payload, version=1)
+    assert stats == {}  # this message carries no rollout statistics
     assert lag == 0
     rebuilt, _, _ = compact.rebuild(learner.layout, c, v)
     assert rebuilt.actor_obs.shape[-1] == learner.networks.actor_obs_size

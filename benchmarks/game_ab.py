@@ -224,14 +224,12 @@ def main(argv=None) -> int:
         if daemon is not None:
             daemon.stop()
 
-    summary = {"args": vars(args), "train_s": train_s, "common_iteration": iteration,
-               "env_steps_at_common": None if iteration is None else iteration * args.num_envs * 32,
-               "runs": {}, "arms": {}}
+    summary = {"args": vars(args), "train_s": train_s, "common_iteration": iteration, "runs": {}, "arms": {}}
     for name, (arm, seed) in runs.items():
         summary["runs"][name] = {
             "arm": arm, "seed": seed, "overrides": [*args.common, *arms[arm]], "exit": exits[name],
             "last_iteration": max(reached[name]) if reached[name] else 0,
-            "metrics_at_common": None if iteration is None else metrics_at(out / name, iteration),
+            "metrics_at_common": None if iteration is None else metrics_at(out / name, iteration),  # with env_steps
             "outcomes": outcomes.get(name),
         }
     for arm in arms:

@@ -7,9 +7,14 @@ versions climb, and, with `deploy.mps`, every GPU process is a client of the run
 It starts the supervisor detached, as `deploy/up --detach` does, but without `deploy/setup`'s
 venv, because the GPU machine has no network. The profile is copied with its league database,
 run folder and Zenoh port moved to a temp folder. The script waits until both learners have
-published version 3 (compiles done), then measures for `--seconds`: learned env-steps/s, updates,
+published two new versions (compiles done), then measures for `--seconds`: learned env-steps/s, updates,
 the actors' rollouts and the evaluator's rounds. It reads each service's environment from /proc
 and the daemon's server list, runs `down`, and prints one JSON object.
+
+With `--state DIR` the league database, run folder and service state live in DIR instead, and a
+DIR that holds an earlier chunk is resumed (the learners from their checkpoints, league_db with
+everything, the evaluator from its round): one chunk of a league run that is chained over device
+calls (issue 26), `benchmarks/league_chunk.sh`.
 """
 
 from __future__ import annotations
@@ -64,17 +69,27 @@ def main():
     parser.add_argument("--profile", default="gpu")
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--warmup-timeout", type=float, default=600.0)
+    parser.add_argument("--state", help="keep (and resume) the run in this folder instead of a temp one")
     args = parser.parse_args()
 
-    tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-deploy-gpu-"))
+    if args.state:
+        tmp = pathlib.Path(args.state).resolve()
+        tmp.mkdir(parents=True, exist_ok=True)
+    else:
+        tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-deploy-gpu-"))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     mapping = read_profile(resolve(args.profile))
     mapping.setdefault("deploy", {})["run_dir"] = str(tmp / "run")
     mapping.setdefault("league_db", {}).update(db_url=f"sqlite:///{tmp}/league.sqlite", blob_dir=str(tmp / "blobs"),
                                                endpoint=endpoint)
     mapping.setdefault("zenoh", {})["connect"] = [endpoint]
-    for section, key, value in (("learner", "checkpoint_dir", "learner_{role}"),
-                                ("actor_pool", "state_dir", "actor_pool"), ("evaluator", "state_dir", "evaluator")):
+    for section, key, value in (("learner", "checkpoint_dir", "run/learner_{role}"),
+                                ("learner", "metrics_path", "run/learner_{role}/metrics.jsonl"),
+                                ("learner", "tensorboard_dir", "run/tensorboard/learner_{role}"),
+                                ("actor_pool", "state_dir", "run/actor_pool"), ("evaluator", "state_dir", "run/evaluator"),
+                                ("evaluator", "metrics_path", "run/evaluator/metrics.jsonl"),
+                                ("evaluator", "tensorboard_dir", "run/tensorboard/evaluator"),
+                                ("evaluator", "recordings_dir", "run/recordings")):
         mapping.setdefault(section, {})[key] = str(tmp / value)
     profile = tmp / "profile.toml"
     profile.write_text(dump_toml(mapping))
@@ -89,13 +104,16 @@ def main():
         if up.returncode != 0:
             raise SystemExit(f"deploy up failed: {up.returncode}")
         t_up, deadline = time.monotonic(), time.monotonic() + args.warmup_timeout
+        start_versions = None
         while True:
             statuses = query_status(session, keys.status_any(run))
             versions = totals(statuses)[4]
-            if len(versions) == 2 and min(versions.values()) >= 3:
+            if len(versions) == 2 and start_versions is None:
+                start_versions = dict(versions)  # a resumed run starts where it stopped
+            if len(versions) == 2 and min(versions[r] - start_versions[r] for r in versions) >= 2:
                 break
             if time.monotonic() > deadline:
-                raise SystemExit(f"the learners did not reach version 3 in {args.warmup_timeout} s: {versions}")
+                raise SystemExit(f"the learners did not publish twice in {args.warmup_timeout} s: {versions}")
             time.sleep(2.0)
         result["warmup_s"] = round(time.monotonic() - t_up, 1)
         first, t0 = statuses, time.monotonic()

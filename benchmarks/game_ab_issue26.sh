@@ -2,11 +2,12 @@
 # Issue 26's first A/B of the game's settings (benchmarks/game_ab.py): arms of the fused trainer
 # side by side on one card, flat arena, privileged, 2048 envs each, every first episode at a
 # random step. Eight runs per device call, after benchmarks/gpu_session.sh:
-#   [SEEDS="0 1"] bash benchmarks/game_ab_issue26.sh a|b|all OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
+#   [SEEDS="0 1"] [EVAL_RESERVE_S=130] bash benchmarks/game_ab_issue26.sh quick|a|b|all OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
 # Set a: baseline, lambda 0.5, std cap 1.2, the combination (lambda 0.5, DC motor, std cap,
 # collision termination). Set b: lambda 0.25, IsaacLab's DC motor, collision termination, a 15 m
 # arena. a and b run seeds 0 and 1 (4 arms x 2 seeds); all runs the eight arms once per seed in
-# SEEDS (default 0). MAX_ITERATIONS: another call's common iteration, so that calls compare at
+# SEEDS (default 0); quick runs baseline, lambda 0.25, the DC motor and the std cap once, for a
+# call with less time. MAX_ITERATIONS: another call's common iteration, so that calls compare at
 # equal iterations. OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs
 # (no checkpoints).
 set -uo pipefail
@@ -26,14 +27,21 @@ set_b=(--arm lambda_0.25 $(both instinct_lambda_s_per_m=0.25)
        --arm isaaclab_motor $motor
        --arm collision_termination env.collision_termination=true
        --arm arena_15m env.arena.half_size_m=7.5)
+# shellcheck disable=SC2046,SC2086
+set_quick=(--arm baseline
+           --arm lambda_0.25 $(both instinct_lambda_s_per_m=0.25)
+           --arm isaaclab_motor $motor
+           --arm std_cap_1.2 ppo.max_action_std=1.2)
 case $set_name in
+  quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, a, b or all" >&2; exit 2 ;;
 esac
 tag="${set_name}_s${seeds// /}"
 # shellcheck disable=SC2086
-python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --num-envs 2048 --seeds $seeds --mps \
+python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-reserve-s "${EVAL_RESERVE_S:-130}" \
+  --num-envs 2048 --seeds $seeds --mps \
   --max-iterations "$iterations" --common env.random_episode_start=true "${arms[@]}" \
   --pack "$out/ab_$tag.tar.gz"

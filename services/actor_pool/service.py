@@ -305,12 +305,11 @@ class Worker:
                         env_state, out, counts, stats = self.step(params, env_state, k)
                         self.sequence += 1
                         stats = {name: float(v) for name, v in jax.device_get(stats).items()}  # the rollout's end
-                        terrain = stats
-                        if self.curriculum.observe(terrain):
+                        if self.curriculum.observe(stats):
                             env_state = self.env.set_level_cap(env_state, self.curriculum.level)
                             write_atomic(self.curriculum_path, json.dumps(self.curriculum.state_dict()).encode())
                             log.info("terrain curriculum promoted to level %d", self.curriculum.level)
-                        level_share = [terrain[f"terrain/level_share/{i}"] for i in range(self.env.terrain.num_levels)]
+                        level_share = [stats[f"terrain/level_share/{i}"] for i in range(self.env.terrain.num_levels)]
                         for role in assignment.learning:  # counted now: the sender publishes it next
                             self.pace.sent(role, snapshot[role][0])
                         rollout = Rollout(out, counts, snapshot, assignment, self.curriculum.level, level_share,

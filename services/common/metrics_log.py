@@ -9,9 +9,12 @@ loses at most the line being written. TensorBoard events go through tensorboardX
 from __future__ import annotations
 
 import json
+import logging
 import math
 import pathlib
 from typing import Any
+
+log = logging.getLogger("pounce.metrics")
 
 
 class MetricsLog:
@@ -21,9 +24,12 @@ class MetricsLog:
         self._file = open(self.path, "a")
         self._tb = None
         if tensorboard_dir is not None:
-            from tensorboardX import SummaryWriter
-
-            self._tb = SummaryWriter(str(tensorboard_dir), flush_secs=10)
+            try:
+                from tensorboardX import SummaryWriter
+            except ImportError:  # a machine without it (the GPU image): the JSON lines still hold everything
+                log.warning("tensorboardX is not installed: no TensorBoard events in %s", tensorboard_dir)
+            else:
+                self._tb = SummaryWriter(str(tensorboard_dir), flush_secs=10)
 
     def write(self, row: dict[str, Any], step: int) -> None:
         """Appends `row` (JSON-able values) and logs its finite numbers at `step`."""

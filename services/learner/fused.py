@@ -7,8 +7,9 @@ proof that the maths learns and the baseline every service-pipeline figure is co
 
 One iteration = a `horizon`-step rollout of `num_envs` envs, then one PPO update per role, all
 inside one jitted function. Progress is a live line on stderr; metrics are appended to
-`<run_dir>/metrics.jsonl` (and TensorBoard events in `<run_dir>/tensorboard`); checkpoints go to `<run_dir>/checkpoints/iter-NNNNNNNN.<role>.ckpt` (one
-file per role) every `checkpoint_every` iterations, at the end, and on SIGINT / SIGTERM.
+`<run_dir>/metrics.jsonl` (and TensorBoard events in `<run_dir>/tensorboard`); checkpoints go to
+`<run_dir>/checkpoints/iter-NNNNNNNN.<role>.ckpt` (one file per role) every `checkpoint_every`
+iterations, at the end, and on SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from services.common import checkpoint
-from services.common.metrics_log import MetricsLog
 from services.common import config as config_lib
 from services.common.config import EnvSection
+from services.common.metrics_log import MetricsLog
 from services.learner import estimator_training, ppo
 from sim import observations
 from sim.curriculum import Curriculum

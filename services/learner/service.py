@@ -127,7 +127,7 @@ class Learner:
                          "checkpoints_registered": 0, "wait_s": 0.0}
         self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
         self.batch_lags: list[int] = []  # the lags of the batch the update loop took last
-        self.metrics: dict[str, float] = {}  # the latest PPO losses (every 10th update), for dashboards
+        self.metrics: dict[str, float] = {}  # the latest update's PPO metrics, for status and the curves
         self.terrain: dict[str, dict] = {}  # actor id -> its latest terrain level share and cap
         self.stop = threading.Event()
         # Fresh trajectories of a batch that also held a stale one, handed back by the update

@@ -169,9 +169,10 @@ def terrain_stats(traj: Trajectory, num_levels: int) -> dict[str, jax.Array]:
 
 
 def rollout_stats(traj: Trajectory, num_levels: int = 1) -> dict[str, jax.Array]:
-    """Outcome counts, speeds and the terrain difficulty distribution of one rollout (device
-    side, scalars). `cap/...` counts only steps on layouts at the env's level cap: what the
-    curriculum judges."""
+    """Outcome counts, speeds, reward-group and reward-term means, collisions and the terrain
+    difficulty distribution of one rollout (device side, scalars): what the fused trainer logs
+    per iteration and an actor sends with each trajectory. `cap/...` counts only steps on
+    layouts at the env's level cap: what the curriculum judges."""
     from sim.outcome import Outcome
 
     ended = traj.terminated + traj.truncated > 0

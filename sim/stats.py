@@ -23,7 +23,7 @@ def _is_cap_mean(key: str) -> bool:
 
 
 def window_sum(total: dict[str, Any] | None, metrics: dict[str, Any]) -> dict[str, Any]:
-    """Adds one iteration's metrics to the log window's running sums (device side): counts
+    """Adds one iteration's metrics to the log window's running sums (arrays or floats): counts
     add, cap means add weighted by their rollout's cap steps, every other scalar adds for its
     mean. So a logged line and the curriculum see every rollout since the last line, not only
     the last one (which may or may not hold the burst of lanes that time out together)."""

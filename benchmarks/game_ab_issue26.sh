@@ -6,8 +6,8 @@
 # Set a: baseline, lambda 0.5, std cap 1.2, the combination (lambda 0.5, DC motor, std cap,
 # collision termination). Set b: lambda 0.25, IsaacLab's DC motor, collision termination, a 15 m
 # arena. a and b run seeds 0 and 1 (4 arms x 2 seeds); all runs the eight arms once per seed in
-# SEEDS (default 0); quick runs baseline, lambda 0.25, the DC motor and the std cap once, for a
-# call with less time. MAX_ITERATIONS: another call's common iteration, so that calls compare at
+# SEEDS (default 0); quick runs baseline, lambda 0.25, the DC motor and their combination with the std cap
+# (seeds in SEEDS, default 0): four runs, each with twice the share of the card that all gives. MAX_ITERATIONS: another call's common iteration, so that calls compare at
 # equal iterations. OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs
 # (no checkpoints).
 set -uo pipefail
@@ -31,7 +31,7 @@ set_b=(--arm lambda_0.25 $(both instinct_lambda_s_per_m=0.25)
 set_quick=(--arm baseline
            --arm lambda_0.25 $(both instinct_lambda_s_per_m=0.25)
            --arm isaaclab_motor $motor
-           --arm std_cap_1.2 ppo.max_action_std=1.2)
+           --arm combined_0.25 $(both instinct_lambda_s_per_m=0.25) $motor ppo.max_action_std=1.2)
 case $set_name in
   quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;

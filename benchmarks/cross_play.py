@@ -37,10 +37,10 @@ def env_section_of(metadata: dict, config: str | None):
     """The [env] a checkpoint was trained in (or the profile's, with --config)."""
     if config is not None:
         return config_lib.load_toml(EnvFile, config, only=("env",)).env
-    mapping = metadata.get("env") or (metadata.get("config") or {}).get("env")
-    if mapping is None:
-        raise SystemExit("the predator's checkpoint names no game ([env]); pass --config PROFILE")
-    return config_lib.from_mapping(EnvFile, {"env": mapping}).env
+    try:
+        return config_lib.EnvSection.of_checkpoint(metadata)
+    except config_lib.ConfigError as err:
+        raise SystemExit(f"the predator's checkpoint: {err}; pass --config PROFILE") from None
 
 
 def main(argv=None):

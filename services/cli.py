@@ -80,6 +80,12 @@ def _train_fused(args) -> int:
     return fused.main(args)
 
 
+def _export(args) -> int:
+    from services.learner import export
+
+    return export.main(args)
+
+
 def _service_league_db(args) -> int:
     from services.league_db import service
 
@@ -171,6 +177,14 @@ def build_parser() -> argparse.ArgumentParser:
     fused.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                        help="override one profile key, e.g. --set env.reward.prey.survival=100 (repeatable)")
     fused.set_defaults(handler=_train_fused)
+
+    exp = sub.add_parser("export", help="a checkpoint's policy as ONNX, with a JSON sidecar of its contract")
+    exp.add_argument("checkpoint", help="one role's checkpoint file (fused iter-*.ROLE.ckpt, learner step-*.ckpt, "
+                                        "or a league blob)")
+    exp.add_argument("--format", default="onnx", help="onnx (the only one for now)")
+    exp.add_argument("--out", help="folder for NAME.onnx and NAME.json (default: beside the checkpoint)")
+    exp.add_argument("--config", help="take [env] from this profile instead of the checkpoint's metadata")
+    exp.set_defaults(handler=_export)
 
     service = sub.add_parser("service", help="run one service process")
     service_sub = service.add_subparsers(dest="service_command", required=True)

@@ -196,6 +196,15 @@ class EnvSection:
 
         return EnvConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
 
+    @classmethod
+    def of_checkpoint(cls, metadata: dict[str, Any]) -> "EnvSection":
+        """The [env] a checkpoint was trained in: a learner file's or league blob's `env`, or a
+        fused trainer file's `config.env`. Raises ConfigError when it names none."""
+        mapping = metadata.get("env") or (metadata.get("config") or {}).get("env")
+        if mapping is None:
+            raise ConfigError("the checkpoint's metadata names no game ([env])")
+        return from_mapping(cls, mapping, where="the checkpoint's [env]")
+
     def make(self, num_envs: int):
         """The env this section describes (every service builds its env through here)."""
         from sim.env import PredatorPreyEnv

@@ -143,6 +143,15 @@ def _replay(args) -> int:
 DEFAULT_PROFILE = "deploy/profiles/local.toml"
 
 
+def _config_args(parser: argparse.ArgumentParser, default: str | None = None) -> None:
+    """--config PROFILE and --set SECTION.KEY=VALUE, the same pair on every command that reads a profile."""
+    parser.add_argument("--config", default=default,
+                        help=f"profile TOML (default: {default})" if default else "profile TOML")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one profile key after the file, validated like it, "
+                             "e.g. --set env.reward.prey.survival=100 (repeatable)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pounce", description="predator-prey self-play for two Go2s")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -165,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--seed", type=int, default=0)
             p.add_argument("--action-std", type=float, default=0.5)
     fused = sub.add_parser("train-fused", help="fused single-process self-play PPO (both roles)")
-    fused.add_argument("--config", help="TOML file with [train], [env], [ppo] tables")
+    _config_args(fused)
     fused.add_argument("--num-envs", type=int)
     fused.add_argument("--iterations", type=int)
     fused.add_argument("--horizon", type=int)
@@ -174,8 +183,6 @@ def build_parser() -> argparse.ArgumentParser:
     fused.add_argument("--run-dir")
     fused.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in run_dir")
     fused.add_argument("--no-progress", action="store_true", help="no live progress line")
-    fused.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                       help="override one profile key, e.g. --set env.reward.prey.survival=100 (repeatable)")
     fused.set_defaults(handler=_train_fused)
 
     exp = sub.add_parser("export", help="a checkpoint's policy as ONNX, with a JSON sidecar of its contract")
@@ -189,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     service = sub.add_parser("service", help="run one service process")
     service_sub = service.add_subparsers(dest="service_command", required=True)
     ldb = service_sub.add_parser("league-db", help="the league store and Zenoh hub (router)")
-    ldb.add_argument("--config", default=DEFAULT_PROFILE, help="profile TOML ([run], [league_db])")
+    _config_args(ldb, DEFAULT_PROFILE)
     ldb.add_argument("--db-url")
     ldb.add_argument("--blob-dir")
     ldb.add_argument("--endpoint")
@@ -197,30 +204,30 @@ def build_parser() -> argparse.ArgumentParser:
     ldb.set_defaults(handler=_service_league_db)
     learner = service_sub.add_parser("learner", help="PPO learner for one role")
     learner.add_argument("--role", required=True, choices=("predator", "prey"))
-    learner.add_argument("--config", default=DEFAULT_PROFILE)
+    _config_args(learner, DEFAULT_PROFILE)
     learner.add_argument("--run")
     learner.set_defaults(handler=_service_learner)
     pool = service_sub.add_parser("actor-pool", help="rollout workers streaming trajectories")
-    pool.add_argument("--config", default=DEFAULT_PROFILE)
+    _config_args(pool, DEFAULT_PROFILE)
     pool.add_argument("--run")
     pool.add_argument("--workers", type=int)
     pool.set_defaults(handler=_service_actor_pool)
     worker = service_sub.add_parser("actor-worker", help="one actor-pool worker (started by the pool)")
-    worker.add_argument("--config", default=DEFAULT_PROFILE)
+    _config_args(worker, DEFAULT_PROFILE)
     worker.add_argument("--run")
     worker.add_argument("--index", type=int, default=0)
     worker.set_defaults(handler=_service_actor_worker)
     router = service_sub.add_parser("router", help="this host's Zenoh router (several hosts)")
-    router.add_argument("--config", default=DEFAULT_PROFILE)
+    _config_args(router, DEFAULT_PROFILE)
     router.set_defaults(handler=_service_router)
     evaluator = service_sub.add_parser("evaluator", help="fills the win-rate matrix, rates, matchmakes")
-    evaluator.add_argument("--config", default=DEFAULT_PROFILE)
+    _config_args(evaluator, DEFAULT_PROFILE)
     evaluator.add_argument("--run")
     evaluator.add_argument("--rounds", type=int, help="stop after this many rounds (default: run until stopped)")
     evaluator.set_defaults(handler=_service_evaluator)
 
     dash = sub.add_parser("dashboard", help="the Rerun dashboard (server + web viewer on 127.0.0.1)")
-    dash.add_argument("--config", default=DEFAULT_PROFILE)
+    _config_args(dash, DEFAULT_PROFILE)
     dash.add_argument("--run")
     dash.add_argument("--grpc-port", type=int)
     dash.add_argument("--web-port", type=int)
@@ -228,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("replay", help="a recorded match in the dashboard, or into an .rrd file")
     rep.add_argument("match", help="an evaluation result id or an .mcap file")
     rep.add_argument("--out", help="write this .rrd file instead of sending to the dashboard")
-    rep.add_argument("--config", default=DEFAULT_PROFILE)
+    _config_args(rep, DEFAULT_PROFILE)
     rep.add_argument("--run")
     rep.set_defaults(handler=_replay)
 
@@ -241,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("matches", "the latest results"),
     ):
         p = league_sub.add_parser(name, help=doc)
-        p.add_argument("--config", default=DEFAULT_PROFILE)
+        _config_args(p, DEFAULT_PROFILE)
         p.add_argument("--run")
         p.add_argument("--json", action="store_true")
         if name in ("standings", "checkpoints"):

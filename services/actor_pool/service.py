@@ -41,7 +41,7 @@ import time
 from typing import Any
 
 from services.actor_pool.pace import PaceThrottle
-from services.common.config import EnvSection, RunSection, load_toml
+from services.common.config import EnvSection, RunSection, command_overrides, load_toml
 from services.common.files import write_atomic
 from services.common.zenoh_session import ZenohConfig
 from sim.terrain.config import CurriculumConfig
@@ -461,7 +461,8 @@ def _parse_match(body: dict, role: str) -> dict:
 
 
 def _overrides(args):
-    return {"run.name": getattr(args, "run", None), "actor_pool.workers": getattr(args, "workers", None)}
+    return command_overrides(args, {"run.name": getattr(args, "run", None),
+                                    "actor_pool.workers": getattr(args, "workers", None)})
 
 
 def worker_main(args) -> int:
@@ -490,6 +491,8 @@ def main(args) -> int:
             cmd += ["--config", str(args.config)]
         if getattr(args, "run", None):
             cmd += ["--run", args.run]
+        for item in getattr(args, "set", None) or []:
+            cmd += ["--set", item]
         env = dict(os.environ, POUNCE_PARENT_PID=str(os.getpid()))
         if file.actor_pool.devices:
             env["CUDA_VISIBLE_DEVICES"] = file.actor_pool.devices[i % len(file.actor_pool.devices)]

@@ -137,6 +137,15 @@ def parse_set(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
+def command_overrides(args: Any, named: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A command's dotted overrides for `load_toml`: its named flags (`{"run.name": args.run}`,
+    None where unset), then every `--set section.key=value`, which wins over both the flags and
+    the profile."""
+    out = {k: v for k, v in (named or {}).items() if v is not None}
+    out.update(parse_set(getattr(args, "set", None) or []))
+    return out
+
+
 def to_mapping(config: Any) -> dict[str, Any]:
     """A dataclass config as plain JSON/TOML-able data (for run records and checkpoints)."""
     return dataclasses.asdict(config)

@@ -29,6 +29,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from services.common.config import command_overrides
 from services.dashboard.config import DashboardFile, load_dashboard_file
 
 log = logging.getLogger("pounce.dashboard")
@@ -338,9 +339,9 @@ class Dashboard:
 
 def main(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    file = load_dashboard_file(args.config, {"run.name": getattr(args, "run", None),
-                                             "dashboard.grpc_port": getattr(args, "grpc_port", None),
-                                             "dashboard.web_port": getattr(args, "web_port", None)})
+    file = load_dashboard_file(args.config, command_overrides(args, {
+        "run.name": getattr(args, "run", None), "dashboard.grpc_port": getattr(args, "grpc_port", None),
+        "dashboard.web_port": getattr(args, "web_port", None)}))
     dash = Dashboard(file)
     signal.signal(signal.SIGTERM, lambda *_: dash.stop.set())
     signal.signal(signal.SIGINT, lambda *_: dash.stop.set())
@@ -349,7 +350,7 @@ def main(args) -> int:
 
 
 def replay_main(args) -> int:
-    file = load_dashboard_file(args.config, {"run.name": getattr(args, "run", None)})
+    file = load_dashboard_file(args.config, command_overrides(args, {"run.name": getattr(args, "run", None)}))
     out = replay(args.match, args.out, file)
     print(f"wrote {out}" if out else "sent to the dashboard")
     return 0

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from services.common import codec, keys
-from services.common.config import EnvSection, RunSection, load_toml
+from services.common.config import EnvSection, RunSection, command_overrides, load_toml
 from services.common.files import write_atomic
 from services.common.metrics_log import MetricsLog
 from services.common.zenoh_session import ZenohConfig
@@ -462,8 +462,8 @@ class _BadCheckpoint(RuntimeError):
 
 def main(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    file = load_evaluator_file(args.config, {"run.name": getattr(args, "run", None),
-                                             "evaluator.max_rounds": getattr(args, "rounds", None)})
+    file = load_evaluator_file(args.config, command_overrides(args, {
+        "run.name": getattr(args, "run", None), "evaluator.max_rounds": getattr(args, "rounds", None)}))
     evaluator = Evaluator(file)
     signal.signal(signal.SIGTERM, lambda *_: evaluator.stop.set())
     signal.signal(signal.SIGINT, lambda *_: evaluator.stop.set())

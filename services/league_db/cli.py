@@ -10,6 +10,7 @@ import json
 import sys
 from typing import Any
 
+from services.common.config import command_overrides
 from services.league_db.service import load_service_file
 
 
@@ -84,7 +85,7 @@ def _matrix_table(m: dict[str, Any]) -> str:
 
 
 def main(args) -> int:
-    cfg = load_service_file(args.config)
+    cfg = load_service_file(args.config, command_overrides(args))
     run = args.run or cfg.run.name
     body: dict[str, Any] = {}
     if getattr(args, "role", None):

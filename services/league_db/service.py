@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 
 from services.common import codec, keys
-from services.common.config import RunSection, load_toml
+from services.common.config import RunSection, command_overrides, load_toml
 from services.common.plumbing import Rejections
 from services.common.zenoh_session import ZenohConfig, open_session
 from services.league_db.store import LeagueStore, RequestError
@@ -207,11 +207,11 @@ class LeagueDbService:
 
 def main(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    file = load_service_file(args.config, {
+    file = load_service_file(args.config, command_overrides(args, {
         "league_db.db_url": getattr(args, "db_url", None),
         "league_db.endpoint": getattr(args, "endpoint", None),
         "league_db.blob_dir": getattr(args, "blob_dir", None),
-    })
+    }))
     service = LeagueDbService(file.league_db, instance=str(os.getpid()), zenoh_cfg=file.zenoh)
     signal.signal(signal.SIGTERM, service.stop)
     signal.signal(signal.SIGINT, service.stop)

@@ -268,15 +268,14 @@ class _Progress:
 
 
 def main(args) -> int:
-    overrides = {
+    overrides = config_lib.command_overrides(args, {
         "train.num_envs": args.num_envs,
         "train.iterations": args.iterations,
         "train.run_dir": args.run_dir,
         "train.seed": args.seed,
         "train.horizon": args.horizon,
         "train.checkpoint_every": args.checkpoint_every,
-        **config_lib.parse_set(getattr(args, "set", None) or []),
-    }
+    })
     cfg = config_lib.load_toml(FusedConfig, args.config, overrides)
     trainer = FusedTrainer(cfg)
     result = trainer.train(resume=args.resume, progress=not args.no_progress)

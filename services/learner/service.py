@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from services.common import checkpoint, keys, wire
-from services.common.config import EnvSection, RunSection, load_toml, to_mapping
+from services.common.config import EnvSection, RunSection, command_overrides, load_toml, to_mapping
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
 from services.common.metrics_log import MetricsLog
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
@@ -547,7 +547,7 @@ def _concat_compact(items: list[compact.CompactTrajectory]) -> compact.CompactTr
 
 def main(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    file = load_learner_file(args.config, {"run.name": getattr(args, "run", None)})
+    file = load_learner_file(args.config, command_overrides(args, {"run.name": getattr(args, "run", None)}))
     learner = Learner(file, args.role)
     signal.signal(signal.SIGTERM, lambda *_: learner.stop.set())
     signal.signal(signal.SIGINT, lambda *_: learner.stop.set())

@@ -338,6 +338,10 @@ def up(args) -> int:
     return Supervisor(profile, sections, services).serve()
 
 
+STATUS_DOWN = 1  # no such run, or its supervisor is not running
+STATUS_DEGRADED = 3  # the supervisor runs, but a service is down or backing off before a restart
+
+
 def status(args) -> int:
     _, sections = _sections(args)
     state = _read_run_file(run_dir(sections))
@@ -349,10 +353,13 @@ def status(args) -> int:
         s["alive"] = bool(s["pid"]) and up_now and _alive(s["pid"])
         s["uptime_s"] = round(time.time() - s["started"], 1) if s["alive"] else None
     state["supervisor_alive"] = up_now
+    state["healthy"] = up_now and all(s["alive"] and s["state"] == "running" for s in state["services"].values())
     state["counters"] = _service_counters(state) if up_now and not args.no_query else {}
+    # The exit status is a health check: 0 only when the run is up and every service runs.
+    code = 0 if state["healthy"] else (STATUS_DEGRADED if up_now else STATUS_DOWN)
     if args.json:
         print(json.dumps(state, indent=1))
-        return 0
+        return code
     print(f"run {state['run']}: {'up' if up_now else 'not running'} (supervisor pid {state['supervisor_pid']}, "
           f"profile {state['profile']})")
     print(f"{'service':18s} {'state':9s} {'pid':>8s} {'restarts':>8s} {'uptime s':>9s}  counters")
@@ -360,7 +367,7 @@ def status(args) -> int:
         counters = state["counters"].get(name, "")
         print(f"{name:18s} {s['state'] if up_now else 'down':9s} {str(s['pid'] or '-'):>8s} {s['restarts']:>8d} "
               f"{str(s['uptime_s'] or '-'):>9s}  {counters}")
-    return 0
+    return code
 
 
 def _service_counters(state) -> dict[str, str]:

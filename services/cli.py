@@ -143,6 +143,20 @@ def _replay(args) -> int:
 DEFAULT_PROFILE = "deploy/profiles/local.toml"
 
 
+def _version() -> str:
+    """The installed package's version and the game's base version (results carry the latter,
+    with a hash of the [env] settings)."""
+    from importlib import metadata
+
+    from sim import SIM_VERSION
+
+    try:
+        version = metadata.version("pounce")
+    except metadata.PackageNotFoundError:  # run from a checkout without `pip install -e`
+        version = "unknown (not installed)"
+    return f"pounce {version} (game {SIM_VERSION})"
+
+
 def _config_args(parser: argparse.ArgumentParser, default: str | None = None) -> None:
     """--config PROFILE and --set SECTION.KEY=VALUE, the same pair on every command that reads a profile."""
     parser.add_argument("--config", default=default,
@@ -154,6 +168,7 @@ def _config_args(parser: argparse.ArgumentParser, default: str | None = None) ->
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pounce", description="predator-prey self-play for two Go2s")
+    parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("sim", help="the game itself: model facts, quick rollouts")

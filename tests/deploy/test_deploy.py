@@ -244,6 +244,8 @@ def test_twenty_sigkills_every_service_comes_back_and_nothing_is_lost(run):
     assert down.returncode == 0, down.stderr
     state = run.run_file()
     assert state["state"] == "stopped"
+    after = run.deploy("status", "--no-query")  # a health check: non-zero once the run is down
+    assert after.returncode == 1 and "not running" in after.stdout, (after.returncode, after.stdout)
     leftovers = [p for p in pathlib.Path("/proc").iterdir() if p.name.isdigit() and _alive(int(p.name))
                  and str(run.profile).encode() in _cmdline(p)]
     assert not leftovers, [(_cmdline(p), p.name) for p in leftovers]

@@ -158,6 +158,13 @@ def test_cli_reads_through_the_service_and_from_the_file(service, client):
     assert {r["role"] for r in rows} == {"predator", "prey"}
     table = pounce("league", "matrix", "--config", str(service.profile))
     assert "via the league_db service" in table.stdout and "0.50/4" in table.stdout
+    # --set overrides a profile key (another run: nothing in it yet) and is validated like the file.
+    other = pounce("league", "standings", "--config", str(service.profile), "--set", "run.name=another", "--json")
+    assert other.returncode == 0 and json.loads(other.stdout) == [], (other.stdout, other.stderr)
+    wrong = pounce("league", "standings", "--config", str(service.profile), "--set", "league_db.no_such_key=1")
+    assert wrong.returncode == 2 and "no_such_key" in wrong.stderr, wrong.stderr
+    version = pounce("--version")
+    assert version.returncode == 0 and version.stdout.startswith("pounce ") and "pounce-sim-1" in version.stdout
     service.stop()
     offline = pounce("league", "standings", "--config", str(service.profile))
     if "sqlite" in service.profile.read_text():

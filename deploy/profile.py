@@ -20,7 +20,7 @@ import tempfile
 import tomllib
 import typing
 
-from services.common.config import ConfigError, RunSection, from_mapping, load_toml
+from services.common.config import ConfigError, DashboardConfig, RunSection, from_mapping, load_toml
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PROFILES = ROOT / "deploy" / "profiles"
@@ -146,6 +146,8 @@ class DeployConfig:
 class DeploySections:
     run: RunSection = RunSection()
     deploy: DeployConfig = DeployConfig()
+    dashboard: DashboardConfig = DashboardConfig()
+    """Read for its ports: the supervisor prints the viewer's URL once the dashboard listens."""
     host: str = ""
 
 
@@ -222,7 +224,7 @@ def dump_toml(mapping: dict) -> str:
 
 
 def load_deploy(mapping: dict, run: str | None = None, host: str | None = None) -> DeploySections:
-    sections = {k: mapping[k] for k in ("run", "deploy") if k in mapping}
+    sections = {k: mapping[k] for k in ("run", "deploy", "dashboard") if k in mapping}
     if run:
         sections["run"] = {**sections.get("run", {}), "name": run}
     out = from_mapping(DeploySections, sections)
@@ -239,7 +241,6 @@ def check(path: pathlib.Path) -> None:
     from services.common.zenoh_session import RouterSection, ZenohConfig
     from services.common.config import EnvSection
     from services.actor_pool.service import ActorPoolConfig
-    from services.dashboard.config import DashboardConfig
     from services.evaluator.matchmaking import MatchmakingConfig
     from services.evaluator.service import EvaluatorConfig
     from services.league_db.service import LeagueDbConfig

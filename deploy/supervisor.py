@@ -77,6 +77,8 @@ class Supervisor:
         self.logs = self.dir / "logs"
         self.services = sorted(services, key=START_ORDER.__getitem__)
         self.managed = {name: Managed(name) for name in self.services}
+        self.dashboard_url = sections.dashboard.viewer_url if "dashboard" in self.services else None
+        self._dashboard_shown_pid = None  # the dashboard process whose URL was last announced
         self.stopping = False
         self.started = time.time()
         self.endpoints = self._endpoints()  # read once: the profile does not change under a running supervisor
@@ -131,7 +133,7 @@ class Supervisor:
         body = {
             "run": self.run, "profile": str(self.profile), "state": state, "supervisor_pid": os.getpid(),
             "started": self.started, "updated": time.time(), "run_dir": str(self.dir),
-            "endpoints": self.endpoints,
+            "endpoints": self.endpoints, "dashboard_url": self.dashboard_url,
             "mps": {"pipe_directory": str(self.mps.pipe_directory), "root": str(self.mps.root)} if self.mps else None,
             "services": {
                 m.name: {"pid": m.proc.pid if m.proc else None, "state": m.state, "restarts": m.restarts,
@@ -188,12 +190,22 @@ class Supervisor:
                     changed = True
             if changed:
                 self.write_run_file("up")
+            self._announce_dashboard()
             if now - last_summary >= self.cfg.status_every_s:
                 last_summary = now
                 self.say("  ".join(f"{m.name}:{m.state}({m.restarts})" for m in self.managed.values()))
             time.sleep(0.1)
         self.shutdown()
         return 0
+
+    def _announce_dashboard(self):
+        """Says the viewer's URL once per dashboard start, when its web port accepts connections."""
+        m = self.managed.get("dashboard")
+        if m is None or m.proc is None or m.proc.pid == self._dashboard_shown_pid:
+            return
+        if _listening(self.sections.dashboard.web_port):
+            self._dashboard_shown_pid = m.proc.pid
+            self.say(f"dashboard up: open {self.dashboard_url}")
 
     def _on_signal(self, *_):
         self.stopping = True
@@ -218,6 +230,16 @@ class Supervisor:
             self.say(f"MPS daemon quit ({self.mps.stop()})")
         self.write_run_file("stopped")
         self.say("down")
+
+
+def _listening(port: int, host: str = "127.0.0.1") -> bool:
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=0.05):
+            return True
+    except OSError:
+        return False
 
 
 def _read_run_file(directory: pathlib.Path) -> dict[str, Any] | None:
@@ -328,6 +350,8 @@ def up(args) -> int:
             state = _read_run_file(directory)
             if state and state.get("supervisor_pid") == proc.pid and state["state"] == "up":
                 print(f"run {sections.run.name!r} up (supervisor pid {proc.pid}); logs in {directory / 'logs'}")
+                if state.get("dashboard_url"):
+                    print(f"dashboard (once it listens, ~10 s): {state['dashboard_url']}")
                 return 0
             if proc.poll() is not None:
                 print((directory / "logs" / "supervisor.log").read_text()[-2000:], file=sys.stderr)
@@ -362,6 +386,8 @@ def status(args) -> int:
         return code
     print(f"run {state['run']}: {'up' if up_now else 'not running'} (supervisor pid {state['supervisor_pid']}, "
           f"profile {state['profile']})")
+    if state.get("dashboard_url") and up_now:
+        print(f"dashboard: {state['dashboard_url']}")
     print(f"{'service':18s} {'state':9s} {'pid':>8s} {'restarts':>8s} {'uptime s':>9s}  counters")
     for name, s in state["services"].items():
         counters = state["counters"].get(name, "")

@@ -159,6 +159,25 @@ class RunSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class DashboardConfig:
+    """[dashboard] in a profile: the Rerun dashboard's ports and folders."""
+
+    grpc_port: int = 9876
+    web_port: int = 9090
+    refresh_s: float = 5.0
+    recordings_dir: str = "runs/{run}/recordings"
+    run_dir: str = "runs/{run}"
+    """Where the learners' and the evaluator's metrics.jsonl are (learner_<role>/, evaluator/)."""
+    memory_limit: str = "25%"
+    """The Rerun server's buffer for late-joining viewers."""
+
+    @property
+    def viewer_url(self) -> str:
+        """The web viewer, on loopback, already pointed at the dashboard's Rerun server."""
+        return f"http://127.0.0.1:{self.web_port}/?url=rerun%2Bhttp://127.0.0.1:{self.grpc_port}/proxy"
+
+
+@dataclasses.dataclass(frozen=True)
 class EnvSection:
     """[env] in a profile: which game the actors, learners and trainer play, with the game's
     open parameters (issue 26; sim/game_config.py documents each one and its default)."""

@@ -253,8 +253,7 @@ class Dashboard:
              "--web-viewer-port", str(self.cfg.web_port), "--server-memory-limit", self.cfg.memory_limit],
             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
         )
-        log.info("Rerun server pid %d: open http://127.0.0.1:%d/?url=rerun%%2Bhttp://127.0.0.1:%d/proxy",
-                 self.server.pid, self.cfg.web_port, self.cfg.grpc_port)
+        log.info("Rerun server pid %d: open %s", self.server.pid, self.cfg.viewer_url)
 
     def serve(self):
         from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable

@@ -1,24 +1,14 @@
-"""[dashboard] of a profile, apart from the dashboard itself so that checking a profile (and the
-GPU machine, where Rerun's wheel cannot go) never imports `rerun`."""
+"""The sections the dashboard reads from a profile, apart from the dashboard itself so that the
+GPU machine (where Rerun's wheel cannot go) never imports `rerun`. [dashboard] itself
+(`DashboardConfig`) lives in services/common/config.py, so that deploy/ can check it and print
+the viewer's URL without importing anything under services/dashboard/."""
 
 from __future__ import annotations
 
 import dataclasses
 
-from services.common.config import EnvSection, RunSection, load_toml
+from services.common.config import DashboardConfig, EnvSection, RunSection, load_toml
 from services.common.zenoh_session import ZenohConfig
-
-
-@dataclasses.dataclass(frozen=True)
-class DashboardConfig:
-    grpc_port: int = 9876
-    web_port: int = 9090
-    refresh_s: float = 5.0
-    recordings_dir: str = "runs/{run}/recordings"
-    run_dir: str = "runs/{run}"
-    """Where the learners' and the evaluator's metrics.jsonl are (learner_<role>/, evaluator/)."""
-    memory_limit: str = "25%"
-    """The Rerun server's buffer for late-joining viewers."""
 
 
 @dataclasses.dataclass(frozen=True)

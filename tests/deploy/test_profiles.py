@@ -92,3 +92,34 @@ def test_the_placement_spreads_every_card_alike_and_the_deploy_script_uses_per_r
     devices = Devices(learner="0", learner_prey="2,3")
     assert devices.of("learner_prey") == "2,3" and devices.of("learner_predator") == "0"
     assert devices.of("actor_pool") == ""
+
+
+def test_the_supervisor_says_the_dashboard_url_once_its_viewer_listens(tmp_path, capsys):
+    import socket
+
+    from deploy.supervisor import Supervisor
+
+    with socket.socket() as probe:  # a free port
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    path = tmp_path / "p.toml"
+    path.write_text(f'[deploy]\nrun_dir = "{tmp_path}/run"\n[dashboard]\nweb_port = {port}\ngrpc_port = 9999\n')
+    supervisor = Supervisor(path, load_deploy(read_profile(path)), ("dashboard",))
+    url = f"http://127.0.0.1:{port}/?url=rerun%2Bhttp://127.0.0.1:9999/proxy"
+    assert supervisor.dashboard_url == url
+    fake = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        supervisor.managed["dashboard"].proc = fake
+        supervisor._announce_dashboard()
+        assert "dashboard up" not in capsys.readouterr().out  # nothing listens yet
+        with socket.socket() as viewer:
+            viewer.bind(("127.0.0.1", port))
+            viewer.listen()
+            supervisor._announce_dashboard()
+            supervisor._announce_dashboard()
+            out = capsys.readouterr().out
+        assert out.count(f"dashboard up: open {url}") == 1, out
+    finally:
+        fake.kill()
+        fake.wait()
+    assert Supervisor(path, load_deploy(read_profile(path)), ("league_db",)).dashboard_url is None

@@ -14,6 +14,9 @@ class Outcome(enum.IntEnum):
     PREY_FELL = 5  # locomotion failure, excluded from win rates
 
 
+# The outcome names in their column order: results, matrix cells and counts store them so.
+COLUMNS = tuple(o.name.lower() for o in Outcome if o is not Outcome.NONE)
+
 # One table: terminated outcomes end the MDP (no bootstrap); a timeout only truncates it
 # (bootstrap from the value of the final state).
 TERMINATED = (Outcome.CAUGHT, Outcome.SAFE_ZONE, Outcome.PRED_FELL, Outcome.PREY_FELL)

@@ -31,6 +31,9 @@ import rerun.blueprint as rrb
 
 from services.common.config import command_overrides
 from services.dashboard.config import DashboardFile, load_dashboard_file
+from sim.outcome import COLUMNS as OUTCOME_COLUMNS
+
+MATCHES_SHOWN = 15  # the latest results in the matches view
 
 log = logging.getLogger("pounce.dashboard")
 MATCH_TIMELINE = "match_time"
@@ -50,7 +53,14 @@ def disable_analytics():
 def blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="latest match", origin="/world"),
+            rrb.Vertical(
+                rrb.Spatial3DView(name="latest match", origin="/world"),
+                rrb.Horizontal(
+                    rrb.TextDocumentView(name="standings", origin="/league/standings"),
+                    rrb.TextDocumentView(name="latest matches", origin="/league/matches"),
+                ),
+                row_shares=[3, 2],
+            ),
             rrb.Vertical(
                 rrb.TensorView(name="prey win rate (predator x prey)", origin="/league/matrix"),
                 rrb.TimeSeriesView(name="ratings (Bradley-Terry)", origin="/ratings"),
@@ -64,6 +74,47 @@ def blueprint() -> rrb.Blueprint:
         ),
         collapse_panels=True,
     )
+
+
+# --- the league as text: standings and the latest matches ---
+
+
+def _cell(v, fmt: str = "{:.3f}") -> str:
+    if v is None:
+        return "–"
+    return fmt.format(v) if isinstance(v, float) else str(v)
+
+
+def standings_markdown(rows: list[dict[str, Any]], run: str) -> str:
+    """The league's standings as a Markdown table, per role, best rating first."""
+    lines = [f"**run {run}**: {len(rows)} checkpoints, refreshed {time.strftime('%H:%M:%S')}", ""]
+    for role in ("predator", "prey"):
+        mine = sorted((r for r in rows if r["role"] == role),
+                      key=lambda r: (r["rating"] is None, -(r["rating"] or 0.0)))
+        lines += [f"### {role}", "", "| checkpoint | step | rating ± se | Elo | games | win rate | Nash weight |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for r in mine:
+            rating = "–" if r["rating"] is None else f"{r['rating']:+.2f} ± {r['rating_se']:.2f}"
+            lines.append(f"| {r['checkpoint_id'].rsplit(':', 1)[-1]} | {_cell(r['learner_step'])} | {rating} "
+                         f"| {_cell(r['elo'], '{:.0f}')} | {_cell(r['games'])} | {_cell(r['win_rate'])} "
+                         f"| {_cell(r['nash_weight'])} |")
+        if not mine:
+            lines.append("| (none yet) | | | | | | |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def matches_markdown(rows: list[dict[str, Any]], outcomes: tuple[str, ...]) -> str:
+    """The latest results, newest first; a recorded one says how to replay it."""
+    lines = ["| result | predator | prey | " + " | ".join(outcomes) + " | source | replay |",
+             "|---|---|---|" + "---:|" * len(outcomes) + "---|---|"]
+    for m in rows:
+        replay = f"`pounce replay {m['result_id']}`" if m.get("recording") else ""
+        lines.append(f"| {m['result_id']} | {m['predator_ckpt'].rsplit(':', 1)[-1]} | {m['prey_ckpt'].rsplit(':', 1)[-1]} | "
+                     + " | ".join(str(m.get(o, 0)) for o in outcomes) + f" | {m['source']} | {replay} |")
+    if not rows:
+        lines.append("| (no results yet) |" + " |" * (len(outcomes) + 4))
+    return "\n".join(lines)
 
 
 # --- matches: geometry, transforms, scalars ---
@@ -307,7 +358,13 @@ class Dashboard:
                 rate[index[0][pred], index[1][prey]] = (safe + timeout) / decided
         if rate.size:
             rec.log("league/matrix", rr.Tensor(rate, dim_names=("predator", "prey")))
-        for row in league.standings():
+        standings = league.standings()
+        rec.log("league/standings", rr.TextDocument(standings_markdown(standings, self.run),
+                                                    media_type=rr.MediaType.MARKDOWN))
+        matches = league.matches(limit=MATCHES_SHOWN)
+        rec.log("league/matches", rr.TextDocument(matches_markdown(matches, OUTCOME_COLUMNS),
+                                                  media_type=rr.MediaType.MARKDOWN))
+        for row in standings:
             if row["rating"] is not None:
                 step = row["checkpoint_id"].rsplit(":", 1)[-1]
                 rec.log(f"ratings/{row['role']}/{step}", rr.Scalars(row["rating"]))

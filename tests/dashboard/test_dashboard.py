@@ -167,3 +167,69 @@ def test_the_dashboard_follows_the_run_folders_curves(tmp_path):
         f.write('_rate": 0.5}\n')  # the line is complete now: read once, from where the last look stopped
     assert [row["prey_win_rate"] for _, row in files.new_rows()] == [0.5]
     assert list(files.new_rows()) == []
+
+
+class FakeLeague:
+    """What the dashboard asks league_db, answered from memory."""
+
+    def standings(self):
+        return [
+            {"checkpoint_id": "t:predator:20", "role": "predator", "learner_step": 20, "rating": 0.61,
+             "rating_se": 0.12, "elo": 1042.0, "games": 48, "win_rate": 0.625, "nash_weight": 0.8},
+            {"checkpoint_id": "t:predator:10", "role": "predator", "learner_step": 10, "rating": -0.2,
+             "rating_se": 0.15, "elo": 986.0, "games": 40, "win_rate": 0.45, "nash_weight": 0.2},
+            {"checkpoint_id": "t:prey:10", "role": "prey", "learner_step": 10, "rating": None, "rating_se": None,
+             "elo": None, "games": 0, "win_rate": None, "nash_weight": None},
+        ]
+
+    def matrix(self):
+        return {"predators": ["t:predator:20"], "preys": ["t:prey:10"], "cells": [["t:predator:20", "t:prey:10",
+                                                                                   3, 1, 0, 0, 0, 4]]}
+
+    def matches(self, limit):
+        return [{"result_id": "eval:t:r7:a:b", "predator_ckpt": "t:predator:20", "prey_ckpt": "t:prey:10",
+                 "caught": 3, "safe_zone": 1, "timeout": 0, "pred_fell": 0, "prey_fell": 0, "episodes": 4,
+                 "source": "evaluation", "recording": "r7.mcap"},
+                {"result_id": "train:t:9", "predator_ckpt": "t:predator:20", "prey_ckpt": "t:prey:10",
+                 "caught": 1, "safe_zone": 0, "timeout": 0, "pred_fell": 0, "prey_fell": 0, "episodes": 1,
+                 "source": "training", "recording": None}][:limit]
+
+
+def test_the_dashboard_shows_standings_and_the_latest_matches(tmp_path):
+    import rerun as rr
+
+    from services.dashboard.app import Dashboard, blueprint, standings_markdown
+    from services.dashboard.config import load_dashboard_file
+
+    text = standings_markdown(FakeLeague().standings(), "t")
+    predator, prey = text.split("### prey")
+    assert predator.index("| 20 |") < predator.index("| 10 |")  # best rating first
+    assert "+0.61 ± 0.12" in predator and "| 1042 |" in predator and "0.800" in predator
+    assert "| 10 | 10 | – |" in prey  # unrated yet
+
+    out = tmp_path / "league.rrd"
+    rec = rr.RecordingStream("pounce_test", recording_id="standings")
+    rec.save(str(out), default_blueprint=blueprint())
+    Dashboard(load_dashboard_file(None, {"run.name": "t"})).log_league(rec, FakeLeague())
+    rec.flush()
+    rec.disconnect()
+    printed = subprocess.run([str(RERUN), "rrd", "print", "--verbose", str(out)], capture_output=True, text=True,
+                             timeout=120).stdout
+    for entity in ("/league/standings", "/league/matches", "/league/matrix", "/ratings/predator/20"):
+        assert entity in printed, entity
+
+    class Capture:  # the archetypes as logged, to read their text back
+        def __init__(self):
+            self.logged = {}
+
+        def log(self, path, archetype):
+            self.logged[path] = archetype
+
+    capture = Capture()
+    Dashboard(load_dashboard_file(None, {"run.name": "t"})).log_league(capture, FakeLeague())
+    docs = {k: v.text.as_arrow_array().to_pylist()[0] for k, v in capture.logged.items()
+            if isinstance(v, rr.TextDocument)}
+    assert set(docs) == {"league/standings", "league/matches"}
+    assert "+0.61 ± 0.12" in docs["league/standings"]
+    assert "`pounce replay eval:t:r7:a:b`" in docs["league/matches"]  # a recorded match says how to replay it
+    assert "pounce replay train:t:9" not in docs["league/matches"] and "| train:t:9 |" in docs["league/matches"]

@@ -7,6 +7,7 @@ import sys
 import time
 
 import jax
+import mujoco
 import numpy as np
 import pytest
 
@@ -54,6 +55,7 @@ def test_a_recorded_match_reads_back_message_by_message(match):
     bodies = recording.robot_bodies(env.mj_model)
     assert all(len(tf) == len(bodies) for tf in back["transforms"])
     assert np.allclose(np.diff(back["log_times"]), env.ctrl_dt_s * 1e9)
+    assert abs(back["log_times"][0] / 1e9 - time.time()) < 3600  # wall-clock, not 1970
     for t in (0, length - 1):
         pred_root = res.qpos[t, 0, env.ids.predator.root_qpos : env.ids.predator.root_qpos + 3]
         np.testing.assert_allclose(back["transforms"][t]["pred/trunk"][0], pred_root, atol=1e-5)
@@ -61,6 +63,40 @@ def test_a_recorded_match_reads_back_message_by_message(match):
         for k, v in want.items():
             assert back["steps"][t][k] == pytest.approx(float(v), abs=1e-5)
     assert len(RECORDED_SCALARS) == len(recording.STEP_FIELDS) - 1
+
+
+def test_an_independent_reader_finds_the_geometry_frame_locked_to_the_links(match):
+    """The plain `mcap` reader (no project code): a foxglove.SceneUpdate channel beside /tf whose
+    entities are the robots' links, frame-locked, and the arena, terrain and safe zone in world."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    env, _, _, path, _, _ = match
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        channels = {c.topic: reader.get_summary().schemas[c.schema_id].name
+                    for c in reader.get_summary().channels.values()}
+        messages = list(reader.iter_decoded_messages(topics=["/scene", "/tf"]))
+    assert channels["/scene"] == "foxglove.SceneUpdate" and channels["/tf"] == "foxglove.FrameTransforms"
+    scenes = [m for m in messages if m[1].topic == "/scene"]
+    assert len(scenes) == 1 and scenes[0][2].log_time <= messages[1][2].log_time  # drawn before the first pose
+    entities = {e.frame_id: e for e in scenes[0][3].entities}
+    links = {name for _, name in recording.robot_bodies(env.mj_model)}
+    tf_frames = {x.child_frame_id for x in messages[1][3].transforms}
+    drawn = set(entities) - {"world"}
+    assert drawn <= tf_frames == links and {"pred/trunk", "prey/trunk", "pred/FL_calf", "prey/RR_calf"} <= drawn
+    assert all(e.frame_locked for e in entities.values())
+    trunk = entities["pred/trunk"].cubes[0]
+    m = env.mj_model
+    box = next(g for g in range(m.ngeom) if m.geom_bodyid[g] == m.body("pred/trunk").id
+               and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX)
+    np.testing.assert_allclose([trunk.size.x, trunk.size.y, trunk.size.z], 2 * m.geom_size[box], rtol=1e-6)
+    calf = entities["pred/FL_calf"]
+    assert len(calf.cylinders) >= 1 and len(calf.spheres) >= 2  # a capsule: a cylinder and its two caps
+    world = entities["world"]
+    # the floor and four walls, the fixture's one live wall box and its safe zone
+    assert len(world.cubes) == 5 + 1 + 1
+    assert any(c.color.g > 0.7 and c.color.a < 1 for c in world.cubes)  # the safe zone, translucent green
 
 
 def test_rerun_checks_the_mcap_file(match):

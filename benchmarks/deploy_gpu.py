@@ -83,6 +83,9 @@ def main():
     mapping.setdefault("league_db", {}).update(db_url=f"sqlite:///{tmp}/league.sqlite", blob_dir=str(tmp / "blobs"),
                                                endpoint=endpoint)
     mapping.setdefault("zenoh", {})["connect"] = [endpoint]
+    # Rerun's wheel cannot travel to the GPU machine: everything but the dashboard runs there.
+    services = mapping.setdefault("deploy", {}).get("services", [])
+    mapping["deploy"]["services"] = [s for s in services if s != "dashboard"]
     for section, key, value in (("learner", "checkpoint_dir", "run/learner_{role}"),
                                 ("learner", "metrics_path", "run/learner_{role}/metrics.jsonl"),
                                 ("learner", "tensorboard_dir", "run/tensorboard/learner_{role}"),

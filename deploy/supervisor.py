@@ -88,7 +88,8 @@ class Supervisor:
 
     def env_for(self, name: str) -> dict[str, str]:
         env = dict(os.environ, PYTHONUNBUFFERED="1", POUNCE_PARENT_PID=str(os.getpid()))
-        env["JAX_PLATFORMS"] = "cpu" if self.cfg.platform == "cpu" else "cuda"
+        # The dashboard only draws: it builds its MuJoCo model on the CPU and takes no card memory.
+        env["JAX_PLATFORMS"] = "cpu" if self.cfg.platform == "cpu" or name == "dashboard" else "cuda"
         cache = pathlib.Path(self.cfg.compilation_cache)
         env["JAX_COMPILATION_CACHE_DIR"] = str(cache if cache.is_absolute() else ROOT / cache)
         fraction = self.cfg.memory_fraction.of(name)

@@ -110,6 +110,7 @@ def test_each_service_gets_the_daemon_folders_and_only_its_own_sm_cap(tmp_path, 
     assert actors["CUDA_MPS_PIPE_DIRECTORY"] == learner["CUDA_MPS_PIPE_DIRECTORY"] == pipe
     assert actors["CUDA_MPS_ACTIVE_THREAD_PERCENTAGE"] == "80"
     assert "CUDA_MPS_ACTIVE_THREAD_PERCENTAGE" not in learner
+    assert learner["JAX_PLATFORMS"] == "cuda" and supervisor.env_for("dashboard")["JAX_PLATFORMS"] == "cpu"
     assert check_devices(path, sections, cards=1) is None
     # without MPS nothing of it reaches the services
     plain = load_deploy(read_profile(resolve("gpu")) | {"deploy": {"platform": "gpu", "mps": False}})

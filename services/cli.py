@@ -8,8 +8,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import pathlib
 import sys
 import time
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+# Arguments that name files: made absolute against the caller's directory before the command
+# moves to the profile's repository (see `_run_from_repository`).
+PATH_ARGS = ("config", "checkpoint", "out", "run_dir", "ready_file", "blob_dir", "match")
 
 
 def _sim_info(args) -> int:
@@ -298,8 +305,38 @@ def _exit_with_parent():
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
+def _repository_of(profile: pathlib.Path | None) -> pathlib.Path:
+    """The checkout a profile belongs to (the nearest folder above it with deploy/profiles/);
+    this one for a profile kept elsewhere, or none."""
+    if profile is not None:
+        for folder in profile.resolve().parents:
+            if (folder / "deploy" / "profiles").is_dir() and (folder / "services").is_dir():
+                return folder
+    return REPO
+
+
+def _run_from_repository(args) -> None:
+    """Commands work from any directory: the caller's relative paths become absolute, then the
+    command runs in the profile's repository, where the profile's own relative paths
+    (runs/{run}, the league database, recordings) point."""
+    cwd = pathlib.Path.cwd()
+    for name in PATH_ARGS:
+        value = getattr(args, name, None)
+        if not isinstance(value, str) or not value:
+            continue
+        mine = cwd / value
+        if name == "config" and value == DEFAULT_PROFILE and not mine.exists():
+            continue  # the default profile: the repository's own
+        if name == "match" and not mine.exists():
+            continue  # a result id, not a file
+        setattr(args, name, str(mine))
+    config = getattr(args, "config", None)
+    os.chdir(_repository_of(pathlib.Path(config) if config else None))
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _run_from_repository(args)
     if args.command in ("service", "dashboard"):
         _exit_with_parent()
     try:

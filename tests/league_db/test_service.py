@@ -1,6 +1,7 @@
 """The league_db service over Zenoh: concurrent writers, kill -9 mid-storm, bad input, the CLI."""
 
 import json
+import os
 import sqlite3
 import subprocess
 import sys
@@ -175,3 +176,9 @@ def test_cli_reads_through_the_service_and_from_the_file(service, client):
     for sub in ("checkpoints", "matches"):
         out = pounce("league", sub, "--config", str(service.profile), "--json")
         assert out.returncode == 0 and json.loads(out.stdout)
+    # From another directory, with the profile named relative to it: the same answer.
+    elsewhere = subprocess.run([sys.executable, "-m", "services.cli", "league", "checkpoints", "--json", "--config",
+                                service.profile.name], cwd=service.profile.parent, capture_output=True, text=True,
+                               timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert elsewhere.returncode == 0, elsewhere.stderr
+    assert {c["id"] for c in json.loads(elsewhere.stdout)} == {pred, prey}

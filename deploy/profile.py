@@ -115,6 +115,10 @@ class DeployConfig:
     """SIGTERM, then this long, then SIGKILL."""
     status_every_s: float = 60.0
     """How often `up` prints its one-line summary."""
+    log_max_mb: float = 50.0
+    """A service's log past this size is rotated (<name>.log.1, .2, ...; 0: never)."""
+    log_backups: int = 3
+    """Rotated logs kept per service."""
     memory_fraction: MemoryFractions = MemoryFractions()
     devices: Devices = Devices()
     mps: bool = False
@@ -138,6 +142,8 @@ class DeployConfig:
         if capped and not self.mps:
             raise ValueError(f"deploy.mps_thread_percentage.{capped[0]} needs deploy.mps = true "
                              "(the cap is an MPS client setting)")
+        if self.log_max_mb < 0 or self.log_backups < 1:
+            raise ValueError("deploy.log_max_mb must be >= 0 and deploy.log_backups >= 1")
         if not 0 < self.backoff_initial_s <= self.backoff_max_s:
             raise ValueError("deploy: need 0 < backoff_initial_s <= backoff_max_s")
 

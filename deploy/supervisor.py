@@ -28,6 +28,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -179,7 +180,7 @@ class Supervisor:
             if m.name in ("league_db", "router"):
                 time.sleep(1.0)  # its listening socket, before the others dial it
         self.write_run_file("up")
-        last_summary = time.monotonic()
+        last_summary = next_rotation = time.monotonic()
         while not self.stopping:
             changed = False
             now_wall, now = time.time(), time.monotonic()
@@ -192,6 +193,10 @@ class Supervisor:
             if changed:
                 self.write_run_file("up")
             self._announce_dashboard()
+            if now >= next_rotation:
+                next_rotation = now + 10.0
+                for m in self.managed.values():
+                    rotate_log(self.logs / f"{m.name}.log", self.cfg.log_max_mb, self.cfg.log_backups)
             if now - last_summary >= self.cfg.status_every_s:
                 last_summary = now
                 self.say("  ".join(f"{m.name}:{m.state}({m.restarts})" for m in self.managed.values()))
@@ -231,6 +236,23 @@ class Supervisor:
             self.say(f"MPS daemon quit ({self.mps.stop()})")
         self.write_run_file("stopped")
         self.say("down")
+
+
+def rotate_log(path: pathlib.Path, max_mb: float, backups: int) -> bool:
+    """Copy-and-truncate rotation of a log a running child appends to (its descriptor is opened
+    with O_APPEND, so after the truncation it writes from the start of the emptied file): the
+    child needs no signal and loses nothing but what it writes during the copy. Written by hand
+    because logging's RotatingFileHandler rotates only a file its own process writes."""
+    if not max_mb or not path.is_file() or path.stat().st_size <= max_mb * 1e6:
+        return False
+    for k in range(backups - 1, 0, -1):
+        older = path.with_name(f"{path.name}.{k}")
+        if older.exists():
+            os.replace(older, path.with_name(f"{path.name}.{k + 1}"))
+    with open(path, "rb") as src, open(path.with_name(f"{path.name}.1"), "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    os.truncate(path, 0)
+    return True
 
 
 def _listening(port: int, host: str = "127.0.0.1") -> bool:

@@ -123,3 +123,26 @@ def test_the_supervisor_says_the_dashboard_url_once_its_viewer_listens(tmp_path,
         fake.kill()
         fake.wait()
     assert Supervisor(path, load_deploy(read_profile(path)), ("league_db",)).dashboard_url is None
+
+
+def test_a_growing_service_log_rotates_and_the_writer_keeps_appending(tmp_path):
+    from deploy.supervisor import rotate_log
+
+    log = tmp_path / "actor_pool.log"
+    writer = open(log, "ab")  # as the supervisor opens a child's log
+    try:
+        assert not rotate_log(log, 0.001, 2)  # nothing yet
+        for generation in range(4):
+            writer.write(f"generation {generation}\n".encode() * 200)
+            writer.flush()
+            assert rotate_log(log, 0.001, 2)  # 1 kB cap
+            assert log.stat().st_size == 0
+        writer.write(b"after\n")
+        writer.flush()
+    finally:
+        writer.close()
+    assert log.read_bytes() == b"after\n"  # appended at the start of the emptied file, no hole
+    assert log.with_name("actor_pool.log.1").read_text().startswith("generation 3")
+    assert log.with_name("actor_pool.log.2").read_text().startswith("generation 2")
+    assert not log.with_name("actor_pool.log.3").exists()  # two backups kept
+    assert not rotate_log(log, 0, 2)  # 0: never

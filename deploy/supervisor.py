@@ -39,6 +39,7 @@ from deploy.mps import MpsDaemon, MpsError, control_binary
 from deploy.profile import ROOT, START_ORDER, DeploySections, dump_toml, load_deploy, read_profile, resolve, run_dir
 from services.common.config import ConfigError
 from services.common.files import write_atomic
+from services.common.progress import milestones
 
 
 def service_command(name: str, profile: pathlib.Path, run: str) -> list[str]:
@@ -79,6 +80,7 @@ class Supervisor:
         self.services = sorted(services, key=START_ORDER.__getitem__)
         self.managed = {name: Managed(name) for name in self.services}
         self.dashboard_url = sections.dashboard.viewer_url if "dashboard" in self.services else None
+        self.tails = {name: LogTail(self.logs / f"{name}.log") for name in self.services}
         self._dashboard_shown_pid = None  # the dashboard process whose URL was last announced
         self.stopping = False
         self.started = time.time()
@@ -193,6 +195,9 @@ class Supervisor:
             if changed:
                 self.write_run_file("up")
             self._announce_dashboard()
+            for name, tail in self.tails.items():  # the services' warm-up milestones, as they come
+                for line in milestones(tail.read_new()):
+                    self.say(f"{name}: {line}")
             if now >= next_rotation:
                 next_rotation = now + 10.0
                 for m in self.managed.values():
@@ -236,6 +241,33 @@ class Supervisor:
             self.say(f"MPS daemon quit ({self.mps.stop()})")
         self.write_run_file("stopped")
         self.say("down")
+
+
+class LogTail:
+    """The whole lines appended to a log since the last look (a rotated, emptied log is read
+    from its start again)."""
+
+    def __init__(self, path: pathlib.Path):
+        # From the log's end: what earlier runs wrote there is old news.
+        self.path, self.partial = path, b""
+        self.offset = path.stat().st_size if path.is_file() else 0
+
+    def read_new(self, limit: int = 1 << 20) -> str:
+        try:
+            size = self.path.stat().st_size
+        except FileNotFoundError:
+            return ""
+        if size < self.offset:
+            self.offset, self.partial = 0, b""
+        if size == self.offset:
+            return ""
+        with open(self.path, "rb") as f:
+            f.seek(self.offset)
+            chunk = f.read(min(limit, size - self.offset))
+        self.offset += len(chunk)
+        data = self.partial + chunk
+        whole, _, self.partial = data.rpartition(b"\n")
+        return whole.decode(errors="replace")
 
 
 def rotate_log(path: pathlib.Path, max_mb: float, backups: int) -> bool:

@@ -43,6 +43,7 @@ from typing import Any
 from services.actor_pool.pace import PaceThrottle
 from services.common.config import EnvSection, RunSection, command_overrides, load_toml
 from services.common.files import write_atomic
+from services.common.progress import progress
 from services.common.zenoh_session import ZenohConfig
 from sim.terrain.config import CurriculumConfig
 
@@ -269,8 +270,10 @@ class Worker:
                                              "curriculum": self.curriculum.state_dict()})
             token = session.liveliness().declare_token(keys.alive(self.run, "actor", self.actor_id))
             try:
+                progress(log, "actor %s waiting for both learners' first params", self.actor_id)
                 if not self.wait_for_params(session):
                     return
+                progress(log, "actor %s has params; compiling its rollout (the first one takes a while)", self.actor_id)
                 key = jax.random.PRNGKey(self.cfg.seed * 1000 + self.index)
                 key, reset_key = jax.random.split(key)
                 env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
@@ -284,6 +287,7 @@ class Worker:
                 sender.start()
                 self.counters["send_wait_s"] = 0.0
                 assignment, rollouts_left = SAME_ERA, 0
+                first_rollout = True
                 try:
                     while not self.stop.is_set():
                         if rollouts_left == 0:
@@ -304,6 +308,10 @@ class Worker:
                         key, k = jax.random.split(key)
                         env_state, out, counts, stats = self.step(params, env_state, k)
                         self.sequence += 1
+                        if first_rollout:
+                            jax.block_until_ready(counts)
+                            progress(log, "actor %s: first rollout done; trajectories flowing", self.actor_id)
+                            first_rollout = False
                         stats = {name: float(v) for name, v in jax.device_get(stats).items()}  # the rollout's end
                         if self.curriculum.observe(stats):
                             env_state = self.env.set_level_cap(env_state, self.curriculum.level)

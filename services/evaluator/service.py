@@ -38,6 +38,7 @@ from services.common import codec, keys
 from services.common.config import EnvSection, RunSection, command_overrides, load_toml
 from services.common.files import write_atomic
 from services.common.metrics_log import MetricsLog
+from services.common.progress import progress
 from services.common.zenoh_session import ZenohConfig
 from services.evaluator import matchmaking as mm
 from services.evaluator import ratings as rt
@@ -183,7 +184,8 @@ class Evaluator:
                                                 key).compile()
         self.reset(key)  # compiles reset too
         self.compile_s = time.monotonic() - t0
-        log.info("evaluator compiled for %d envs in %.1f s", self.env.num_envs, self.compile_s)
+        progress(log, "evaluator compiled for %d envs in %.1f s; waiting for checkpoints of both roles",
+                 self.env.num_envs, self.compile_s)
 
     def connect(self, league):
         """Attaches the league_db client the rounds read and write through."""
@@ -259,10 +261,14 @@ class Evaluator:
         self.counters["episodes"] += summary["episodes"]
         self.counters["results_written"] += len(results)
         self.last_round = summary
-        log.info("round %d: %d cells x %d episodes in %.1f s (%.0f env-steps/s, mean episode %.0f steps), "
-                 "Nash value %.3f over %d x %d checkpoints", self.round, len(cells), self.cfg.episodes_per_cell,
-                 seconds, summary["env_steps_per_s"], summary["mean_episode_steps"], nash.value,
-                 len(predators), len(preys))
+        line = ("round %d: %d cells x %d episodes in %.1f s (%.0f env-steps/s, mean episode %.0f steps), "
+                "Nash value %.3f over %d x %d checkpoints", self.round, len(cells), self.cfg.episodes_per_cell,
+                seconds, summary["env_steps_per_s"], summary["mean_episode_steps"], nash.value, len(predators),
+                len(preys))
+        if self.counters["rounds"] <= 3:  # the first rounds are milestones: standings exist from the first
+            progress(log, *line)
+        else:
+            log.info(*line)
         return summary
 
     def _log_round(self, summary, ids, bt, nash):
@@ -419,8 +425,8 @@ class Evaluator:
             token = session.liveliness().declare_token(keys.alive(self.run, "evaluator", instance))
             refresher = threading.Thread(target=self._refresh_loop, args=(league,), daemon=True)
             refresher.start()
-            log.info("evaluator serving run %s from round %d (%d envs per round)", self.run, self.round,
-                     self.env.num_envs)
+            progress(log, "evaluator serving run %s from round %d (%d envs per round); compiling the match runner",
+                     self.run, self.round, self.env.num_envs)
             self.compile()
             try:
                 while not self.stop.is_set():

@@ -32,6 +32,7 @@ from services.common.config import EnvSection, RunSection, command_overrides, lo
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
 from services.common.metrics_log import MetricsLog
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
+from services.common.progress import progress
 from services.common.zenoh_session import ZenohConfig, open_session
 from services.learner import estimator_training, ppo
 from sim import compact, observations
@@ -352,7 +353,8 @@ class Learner:
             token = session.liveliness().declare_token(keys.alive(self.run, "learner", instance))
             publisher.put(latest["bytes"])
             self.counters["version"] = version
-            log.info("learner %s serving at version %d (update %d)", self.role, version, int(state.update_step))
+            progress(log, "learner %s serving at version %d (update %d); waiting for the actors' first trajectories",
+                     self.role, version, int(state.update_step))
             # Decoding a trajectory (checksum, finite check, shapes: ~47 ms for 4096 envs x 32
             # steps on a CPU core, benchmarks/learner_decode.py), joining a batch of them (~13 ms
             # for two) and copying it to the card run on a thread of their own, so they overlap
@@ -375,13 +377,24 @@ class Learner:
                         continue
                     batch, vision = placed
                     key, k = jax.random.split(key)
+                    first = self.counters["updates"] == 0
+                    if first:
+                        progress(log, "learner %s has its first batch; compiling the update", self.role)
+                        t_first = time.monotonic()
                     state, estimator_opt, metrics = self._update(state, estimator_opt, batch, vision, k)
                     steps = int(np.prod(batch.log_prob.shape))
                     env_steps += steps
                     self.counters["updates"] += 1
                     self.counters["agent_steps"] += steps
+                    if first:
+                        jax.block_until_ready(state.update_step)
+                        progress(log, "learner %s: first update done in %.1f s (compile included)", self.role,
+                                 time.monotonic() - t_first)
                     if int(state.update_step) % self.cfg.checkpoint_every == 0:
+                        registered = self.counters["checkpoints_registered"]
                         checkpoint_id = self.save(state, env_steps, league, checkpoint_id)
+                        if registered == 0 and self.counters["checkpoints_registered"] == 1:
+                            progress(log, "learner %s: first checkpoint %s in the league", self.role, checkpoint_id)
                     version += 1
                     self.store_version(version)
                     latest["bytes"] = params_message(self.role, state, version, checkpoint_id)

@@ -147,6 +147,11 @@ def test_a_local_run_registers_checkpoints_fills_the_matrix_and_shows_standings(
     assert status.returncode == 0, status.stderr
     state = json.loads(status.stdout)
     assert state["supervisor_alive"] and all(s["alive"] for s in state["services"].values()), state
+    # The warm-up milestones reach the deploy/up terminal (here its log, as it was detached).
+    said = (run.tmp / "run" / "logs" / "supervisor.log").read_text()
+    for milestone in ("learner_predator: learner predator serving", "actor_pool: actor", "first checkpoint",
+                      "evaluator: evaluator compiled", "evaluator: round "):
+        assert milestone in said, (milestone, said[-3000:])
 
 
 def answering(run, service):

@@ -146,3 +146,21 @@ def test_a_growing_service_log_rotates_and_the_writer_keeps_appending(tmp_path):
     assert log.with_name("actor_pool.log.2").read_text().startswith("generation 2")
     assert not log.with_name("actor_pool.log.3").exists()  # two backups kept
     assert not rotate_log(log, 0, 2)  # 0: never
+
+
+def test_the_supervisor_reads_milestones_from_the_logs_as_they_grow(tmp_path):
+    from deploy.supervisor import LogTail
+    from services.common.progress import milestones
+
+    log = tmp_path / "evaluator.log"
+    log.write_text("2026 evaluator INFO progress: an old run's milestone\n")
+    tail = LogTail(log)  # starts at the end: the old line is not news
+    assert tail.read_new() == ""
+    with open(log, "a") as f:
+        f.write("2026 evaluator INFO progress: evaluator compiled for 4 envs in 3.0 s\nnoise\n2026 INFO progr")
+    assert milestones(tail.read_new()) == ["evaluator compiled for 4 envs in 3.0 s"]
+    with open(log, "a") as f:
+        f.write("ess: round 1: done\n")  # the rest of a line that was half written
+    assert milestones(tail.read_new()) == ["round 1: done"]
+    log.write_text("progress: after rotation\n")  # emptied and written again: read from its start
+    assert milestones(tail.read_new()) == ["after rotation"]

@@ -261,6 +261,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--run")
     rep.set_defaults(handler=_replay)
 
+    for name, doc in (("up", "start a whole run from a profile (deploy/up)"),
+                      ("status", "a run's services and health; exits 0 only when healthy (deploy/status)"),
+                      ("down", "stop a run (deploy/down)")):
+        sub.add_parser(name, help=doc, add_help=False)  # `main` hands these to deploy.supervisor as they are
+
     league = sub.add_parser("league", help="league standings, matrix, checkpoints, matches")
     league_sub = league.add_subparsers(dest="league_command", required=True)
     for name, doc in (
@@ -334,7 +339,26 @@ def _run_from_repository(args) -> None:
     os.chdir(_repository_of(pathlib.Path(config) if config else None))
 
 
+DEPLOY_COMMANDS = ("up", "status", "down")
+
+
+def _deploy(argv: list[str]) -> int:
+    """`pounce up|status|down ...`: deploy/supervisor.py's own command line, run from the
+    repository (a --profile file named relative to the caller is made absolute first)."""
+    argv = list(argv)
+    for i, arg in enumerate(argv[:-1]):
+        if arg == "--profile" and (pathlib.Path.cwd() / argv[i + 1]).is_file():
+            argv[i + 1] = str(pathlib.Path.cwd() / argv[i + 1])
+    os.chdir(REPO)
+    from deploy import supervisor
+
+    return supervisor.main(argv)
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in DEPLOY_COMMANDS:
+        return _deploy(argv)
     args = build_parser().parse_args(argv)
     _run_from_repository(args)
     if args.command in ("service", "dashboard"):

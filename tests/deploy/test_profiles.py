@@ -164,3 +164,19 @@ def test_the_supervisor_reads_milestones_from_the_logs_as_they_grow(tmp_path):
     assert milestones(tail.read_new()) == ["round 1: done"]
     log.write_text("progress: after rotation\n")  # emptied and written again: read from its start
     assert milestones(tail.read_new()) == ["after rotation"]
+
+
+def test_pounce_up_status_down_are_the_deploy_commands(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text(f'[run]\nname = "nothing"\n[deploy]\nrun_dir = "{tmp_path}/run"\n')
+    # from another directory, the profile named relative to it
+    status = subprocess.run([sys.executable, "-m", "services.cli", "status", "--profile", "p.toml", "--no-query"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60,
+                            env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    assert status.returncode == 1 and "no run 'nothing'" in status.stderr, (status.returncode, status.stderr)
+    helped = subprocess.run([sys.executable, "-m", "services.cli", "up", "--help"], cwd=ROOT, capture_output=True,
+                            text=True, timeout=60)
+    assert helped.returncode == 0 and "--detach" in helped.stdout
+    listed = subprocess.run([sys.executable, "-m", "services.cli", "--help"], cwd=ROOT, capture_output=True, text=True,
+                            timeout=60)
+    assert all(name in listed.stdout for name in ("up", "status", "down", "export"))

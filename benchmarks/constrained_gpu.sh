@@ -15,7 +15,7 @@
 #      pair, log and, when ≤ 8 MiB, its JAX cache)
 #   [WAIT_S=20] bash benchmarks/constrained_gpu.sh train-bg NAME SECONDS [SEED_DIR]
 #     (NAME: partial_vision, full_vision, partial_vision_stdcap, partial_vision_flat, ...: a train chunk of
-#      deploy/profiles/fused_gpu_<NAME>.toml in runs/gpu_<NAME>, started in its own process session
+#      deploy/recipes/fused_gpu_<NAME>.toml in runs/gpu_<NAME>, started in its own process session
 #      so that it outlives the device call and keeps training while the machine stays warm, which
 #      saves each chained call the trainer's restart and its first, short-episode-only iterations;
 #      seeded from SEED_DIR when runs/gpu_<NAME> is absent; returns after its first metrics line or
@@ -56,7 +56,7 @@ case $phase in
     python3 benchmarks/sim_throughput.py --batch-sizes ${BENCH_SIZES:-4096} --obs privileged partial_vision full_vision \
       --repeats 2 --json "$out/sim_vision.json" ;;
   iteration)  # seconds per fused vision iteration, estimator on all envs vs the profile's quarter
-    python3 benchmarks/fused_iteration.py --config "${PROFILE:-deploy/profiles/fused_gpu_full_vision.toml}" \
+    python3 benchmarks/fused_iteration.py --config "${PROFILE:-deploy/recipes/fused_gpu_full_vision.toml}" \
       ${NUM_ENVS:+--num-envs "$NUM_ENVS"} --iterations 5 --settings estimator.train_fraction=1.0 "" \
       --json "$out/fused_iteration.json" ;;
   train)
@@ -71,7 +71,7 @@ case $phase in
     if [[ -f $run/jax_cache.tar ]]; then tar -xf "$run/jax_cache.tar" -C "$cache"; fi
     export JAX_COMPILATION_CACHE_DIR=$cache
     timeout -s INT "$seconds" python3 -m services.cli train-fused \
-      --config "${PROFILE:-deploy/profiles/fused_gpu_constrained.toml}" --run-dir "$run" --no-progress \
+      --config "${PROFILE:-deploy/recipes/fused_gpu_constrained.toml}" --run-dir "$run" --no-progress \
       ${NUM_ENVS:+--num-envs "$NUM_ENVS"} "${resume[@]}"
     echo "trainer exit $?"
     if [[ $run != "$out/run" ]]; then
@@ -100,7 +100,7 @@ case $phase in
       run=runs/gpu_$obs
       seed_run "$run" "${seed[$obs]}"
       # Both chunks' returns would be too many files: each packs into tar parts (16 MiB a file).
-      ( PROFILE=deploy/profiles/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
+      ( PROFILE=deploy/recipes/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
           bash "$0" train "/tmp/pair_$obs" "$seconds" "$run" > "$out/$obs.log" 2>&1
         cp "$out/$obs.log" "/tmp/pair_$obs/run/train.log"
         pack "/tmp/pair_$obs/run" "$out/$obs" ) &
@@ -112,7 +112,7 @@ case $phase in
     seed_run "$run" "${4:-}"
     rm -rf "/tmp/bg_$obs" && mkdir -p runs
     # setsid: a process in its own session is not ended when the device call returns.
-    PROFILE=deploy/profiles/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
+    PROFILE=deploy/recipes/fused_gpu_$obs.toml CACHE_DIR=/tmp/jax_cache_$obs CACHE_MAX_MIB=8 \
       setsid bash "$0" train "/tmp/bg_$obs" "$seconds" "$run" > "runs/bg_$obs.log" 2>&1 < /dev/null &
     lines0=$(wc -l 2>/dev/null < "$run/metrics.jsonl" || echo 0)
     for _ in $(seq "${WAIT_S:-20}"); do  # until its first metrics line: then it runs, compiled

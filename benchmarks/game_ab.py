@@ -126,7 +126,7 @@ def pooled(results: list[dict]) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="folder for the runs and summary.json")
-    parser.add_argument("--config", default="deploy/profiles/fused_gpu.toml", help="the base profile")
+    parser.add_argument("--config", default="deploy/recipes/fused_gpu.toml", help="the base profile")
     parser.add_argument("--arm", nargs="+", action="append", required=True, metavar="NAME [KEY=VALUE ...]")
     parser.add_argument("--common", nargs="*", default=[], metavar="KEY=VALUE", help="overrides of every arm")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])

@@ -3,7 +3,7 @@
 Same-era self-play (latest predator vs latest prey), the paper's setting (§3.1, §4). It is the
 proof that the maths learns and the baseline every service-pipeline figure is compared with.
 
-    pounce train-fused --config deploy/profiles/fused_local.toml [--num-envs N] [--resume]
+    pounce train-fused --config deploy/recipes/fused_cpu.toml [--num-envs N] [--resume]
 
 One iteration = a `horizon`-step rollout of `num_envs` envs, then one PPO update per role, all
 inside one jitted function. Progress is a live line on stderr; metrics are appended to

@@ -183,7 +183,7 @@ def test_a_full_vision_iteration_trains_the_estimator_beside_ppo(tmp_path):
     assert float(after["prey"].params["estimator_truth"]) == 1.0
 
 
-@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "deploy" / "profiles").glob("fused_*.toml")))
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "deploy" / "recipes").glob("fused_*.toml")))
 def test_every_shipped_fused_profile_loads(name):
-    cfg = load_toml(fused.FusedConfig, ROOT / "deploy" / "profiles" / f"{name}.toml")
+    cfg = load_toml(fused.FusedConfig, ROOT / "deploy" / "recipes" / f"{name}.toml")
     assert cfg.train.num_envs >= 1

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from sim import outcome
 from sim.scene import ROLES
 from sim.terrain.config import CurriculumConfig
 
 
-OUTCOMES = ("caught", "safe_zone", "timeout", "pred_fell", "prey_fell")
+OUTCOMES = outcome.COLUMNS
 
 
 class Curriculum:
@@ -64,12 +65,12 @@ class Curriculum:
 
     def pool_summary(self) -> dict[str, float]:
         episodes = sum(self.pool.values())
-        falls = self.pool["pred_fell"] + self.pool["prey_fell"]
-        decided = self.pool["caught"] + self.pool["safe_zone"] + self.pool["timeout"]
+        falls = outcome.falls(self.pool)
+        decided = outcome.decided(self.pool)
         return {
             "episodes": episodes,
             "locomotion_success": 1.0 - falls / episodes if episodes else float("nan"),
-            "prey_win_rate": (self.pool["safe_zone"] + self.pool["timeout"]) / decided if decided else float("nan"),
+            "prey_win_rate": outcome.prey_wins(self.pool) / decided if decided else float("nan"),
             **{f"speed_reward/{r}": self.pool_speed[r] / self.pool_steps if self.pool_steps else float("nan") for r in ROLES},
         }
 

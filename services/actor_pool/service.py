@@ -45,6 +45,7 @@ from services.common.config import EnvSection, RunSection, command_overrides, lo
 from services.common.files import write_atomic
 from services.common.progress import progress
 from services.common.zenoh_session import ZenohConfig
+from sim import outcome as outcomes
 from sim.terrain.config import CurriculumConfig
 
 log = logging.getLogger("pounce.actor_pool")
@@ -141,7 +142,7 @@ class Worker:
                 c = compact.with_behaviour_log_prob(self.layouts[role], c, self.networks, params_by_role[role], v)
                 out[role] = (c, v)
             ended = traj.terminated + traj.truncated > 0
-            counts = {name: jax.numpy.sum(ended & (traj.outcome == code)) for name, code in _OUTCOME_CODES.items()}
+            counts = {name: jax.numpy.sum(ended & (traj.outcome == code)) for name, code in outcomes.CODES.items()}
             # The rollout's outcome counts, speeds, reward-term means and terrain figures: the
             # learners log them with their updates, the curriculum judges the cap ones.
             return env_state, out, counts, rollout_stats(traj, self.env.terrain.num_levels)
@@ -417,7 +418,6 @@ class Worker:
         }
 
 
-_OUTCOME_CODES = {"caught": 1, "safe_zone": 2, "timeout": 3, "pred_fell": 4, "prey_fell": 5}
 LATEST = "latest"
 
 

@@ -31,7 +31,7 @@ import rerun.blueprint as rrb
 
 from services.common.config import command_overrides
 from services.dashboard.config import DashboardFile, load_dashboard_file
-from sim.outcome import COLUMNS as OUTCOME_COLUMNS
+from sim import outcome as outcomes
 
 MATCHES_SHOWN = 15  # the latest results in the matches view
 
@@ -352,17 +352,17 @@ class Dashboard:
         m = league.matrix()
         index = {c: i for i, c in enumerate(m["predators"])}, {c: j for j, c in enumerate(m["preys"])}
         rate = np.full((len(m["predators"]), len(m["preys"])), np.nan, np.float32)
-        for pred, prey, caught, safe, timeout, *_ in m["cells"]:
-            decided = caught + safe + timeout
-            if decided and pred in index[0] and prey in index[1]:
-                rate[index[0][pred], index[1][prey]] = (safe + timeout) / decided
+        for cell in outcomes.cells(m["cells"]):
+            win_rate = outcomes.prey_win_rate(cell)
+            if win_rate is not None and cell.predator in index[0] and cell.prey in index[1]:
+                rate[index[0][cell.predator], index[1][cell.prey]] = win_rate
         if rate.size:
             rec.log("league/matrix", rr.Tensor(rate, dim_names=("predator", "prey")))
         standings = league.standings()
         rec.log("league/standings", rr.TextDocument(standings_markdown(standings, self.run),
                                                     media_type=rr.MediaType.MARKDOWN))
         matches = league.matches(limit=MATCHES_SHOWN)
-        rec.log("league/matches", rr.TextDocument(matches_markdown(matches, OUTCOME_COLUMNS),
+        rec.log("league/matches", rr.TextDocument(matches_markdown(matches, outcomes.COLUMNS),
                                                   media_type=rr.MediaType.MARKDOWN))
         for row in standings:
             if row["rating"] is not None:

@@ -16,6 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from services.evaluator.ratings import pfsp_weights
+from sim import outcome as outcomes
 
 LATEST = "latest"  # the opponent of a same-era assignment: the other learner's current params
 PFSP_MODES = ("hard", "even")
@@ -55,19 +56,18 @@ def learner_win_rates(role: str, own: Sequence[str], opponents: Sequence[str], c
     """-> (x [n_opponents], weighted decided games [n_opponents]) for the learner of `role`.
 
     own / opponents: checkpoint ids oldest to newest; cells: league_db matrix rows
-    [predator, prey, caught, safe_zone, timeout, pred_fell, prey_fell, episodes]."""
+    (`sim.outcome.Cell`: both checkpoints, the outcome counts, episodes)."""
     age = {ckpt: len(own) - 1 - k for k, ckpt in enumerate(own)}
     column = {ckpt: k for k, ckpt in enumerate(opponents)}
     wins = np.zeros(len(opponents))
     games = np.zeros(len(opponents))
-    for pred, prey, caught, safe, timeout, *_ in cells:
-        mine, theirs = (pred, prey) if role == "predator" else (prey, pred)
+    for cell in outcomes.cells(cells):
+        mine, theirs = (cell.predator, cell.prey) if role == "predator" else (cell.prey, cell.predator)
         if mine not in age or theirs not in column:
             continue
         w = decay ** age[mine]
-        won = caught if role == "predator" else safe + timeout
-        wins[column[theirs]] += w * won
-        games[column[theirs]] += w * (caught + safe + timeout)  # falls are not game results
+        wins[column[theirs]] += w * outcomes.wins_of(role, cell)
+        games[column[theirs]] += w * outcomes.decided(cell)  # falls are not game results
     x = (wins + 0.5 * prior_games) / np.maximum(games + prior_games, 1e-12)
     return x, games
 

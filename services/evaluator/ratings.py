@@ -22,6 +22,8 @@ import dataclasses
 import numpy as np
 from scipy import optimize
 
+from sim import outcome as outcomes
+
 
 @dataclasses.dataclass
 class BradleyTerry:
@@ -130,12 +132,12 @@ def matrix_counts(predators: list[str], preys: list[str], cells) -> tuple[np.nda
     row = {c: i for i, c in enumerate(predators)}
     col = {c: j for j, c in enumerate(preys)}
     wins, decided, episodes = (np.zeros((len(predators), len(preys))) for _ in range(3))
-    for pred, prey, caught, safe, timeout, _pred_fell, _prey_fell, n in cells:
-        if pred in row and prey in col:
-            i, j = row[pred], col[prey]
-            wins[i, j] += caught
-            decided[i, j] += caught + safe + timeout
-            episodes[i, j] += n
+    for cell in outcomes.cells(cells):
+        if cell.predator in row and cell.prey in col:
+            i, j = row[cell.predator], col[cell.prey]
+            wins[i, j] += outcomes.predator_wins(cell)
+            decided[i, j] += outcomes.decided(cell)
+            episodes[i, j] += cell.episodes
     return wins, decided, episodes
 
 

@@ -43,10 +43,10 @@ from services.common.zenoh_session import ZenohConfig
 from services.evaluator import matchmaking as mm
 from services.evaluator import ratings as rt
 from services.evaluator.schedule import CELL_CHOICES, choose_cells
+from sim import outcome as outcomes
 
 log = logging.getLogger("pounce.evaluator")
 ROLES = ("predator", "prey")
-OUTCOME_NAMES = {1: "caught", 2: "safe_zone", 3: "timeout", 4: "pred_fell", 5: "prey_fell"}
 ELO_START = 1000.0
 
 
@@ -235,8 +235,8 @@ class Evaluator:
         self._ensure_elo(by_role)
         for r in results:  # the local copy of the matrix, for this round's ratings
             i, j = predators.index(r["predator_ckpt"]), preys.index(r["prey_ckpt"])
-            wins[i, j] += r["caught"]
-            decided[i, j] += r["caught"] + r["safe_zone"] + r["timeout"]
+            wins[i, j] += outcomes.predator_wins(r)
+            decided[i, j] += outcomes.decided(r)
             episodes[i, j] += r["episodes"]
             self._update_elo(r)
         bt = rt.bradley_terry(wins, decided)
@@ -312,8 +312,8 @@ class Evaluator:
         for g, (i, j) in enumerate(cells):
             lanes = slice(g * E, (g + 1) * E)
             outcome, length, finished = res.outcome[lanes], res.length[lanes], res.finished[lanes]
-            counts = {name: int(np.sum(finished & (outcome == code))) for code, name in OUTCOME_NAMES.items()}
-            caught = finished & (outcome == 1)
+            counts = outcomes.count(outcome, finished)
+            caught = finished & (outcome == outcomes.Outcome.CAUGHT)
             out.append({
                 "result_id": f"eval:{self.run}:r{self.round}:{predators[i]}:{preys[j]}",
                 "predator_ckpt": predators[i], "prey_ckpt": preys[j], **counts, "episodes": sum(counts.values()),
@@ -343,7 +343,7 @@ class Evaluator:
         from services.evaluator import recording
 
         length = int(res.length[0])
-        outcome = OUTCOME_NAMES.get(int(res.outcome[0]), "none")
+        outcome = outcomes.NAMES.get(int(res.outcome[0]), "none")
         name = f"r{self.round:06d}-{result['predator_ckpt']}-vs-{result['prey_ckpt']}".replace(":", "_")
         path = recording.write_match(
             self.recordings / f"{name}.mcap", self.env.mj_model, res.qpos[:length, 0], res.scalars[:length, 0],
@@ -359,7 +359,7 @@ class Evaluator:
 
     def _update_elo(self, result):
         pred, prey = self.elo[result["predator_ckpt"]], self.elo[result["prey_ckpt"]]
-        for won, n in ((1.0, result["caught"]), (0.0, result["safe_zone"] + result["timeout"])):
+        for won, n in ((1.0, outcomes.predator_wins(result)), (0.0, outcomes.prey_wins(result))):
             for _ in range(n):
                 pred, prey = rt.elo_update(pred, prey, won, self.cfg.elo_k)
         self.elo[result["predator_ckpt"]], self.elo[result["prey_ckpt"]] = pred, prey

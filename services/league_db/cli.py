@@ -12,6 +12,7 @@ from typing import Any
 
 from services.common.config import command_overrides
 from services.league_db.service import load_service_file
+from sim import outcome as outcomes
 
 
 def _via_service(cfg, run: str, op: str, body: dict[str, Any]):
@@ -72,9 +73,9 @@ def _matrix_table(m: dict[str, Any]) -> str:
     if not m["cells"]:
         return "(no results)"
     prey_win = {}
-    for pred, prey, caught, safe, timeout, _pf, _yf, _episodes in m["cells"]:
-        decided = caught + safe + timeout
-        prey_win[(pred, prey)] = f"{(safe + timeout) / decided:.2f}/{decided}" if decided else "-/0"
+    for cell in outcomes.cells(m["cells"]):
+        rate = outcomes.prey_win_rate(cell)
+        prey_win[(cell.predator, cell.prey)] = f"{rate:.2f}/{outcomes.decided(cell)}" if rate is not None else "-/0"
     short = lambda s: s.split(":", 1)[-1]  # noqa: E731
     header = ["predator \\ prey"] + [short(p) for p in m["preys"]]
     rows = [[short(pred)] + [prey_win.get((pred, prey), ".") for prey in m["preys"]] for pred in m["predators"]]
@@ -116,8 +117,7 @@ def main(args) -> int:
     elif op == "checkpoints":
         print(_table(result, ["id", "role", "learner_step", "env_steps", "parent_id", "size", "blob_sha256"]))
     elif op == "matches":
-        print(_table(result, ["result_id", "predator_ckpt", "prey_ckpt", "caught", "safe_zone", "timeout",
-                              "pred_fell", "prey_fell", "episodes", "source"]))
+        print(_table(result, ["result_id", "predator_ckpt", "prey_ckpt", *outcomes.COLUMNS, "episodes", "source"]))
     else:
         print(_matrix_table(result))
     return 0

@@ -172,5 +172,9 @@ class Database:
             raise RuntimeError(f"database schema {newest} is newer than this code ({SCHEMA_VERSION})")
         return newest
 
+    def columns(self, table: str) -> list[str]:
+        """A table's column names (both dialects: an empty select's description)."""
+        return [d[0] for d in self.execute(f"SELECT * FROM {table} LIMIT 0").description]
+
     def close(self):
         self.conn.close()

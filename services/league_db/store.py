@@ -16,9 +16,11 @@ from typing import Any, Iterator
 
 from services.league_db.blobs import BlobError, BlobStore
 from services.league_db.db import Database
+from sim import outcome as outcomes
 
 ROLES = ("predator", "prey")
-OUTCOMES = ("caught", "safe_zone", "timeout", "pred_fell", "prey_fell")
+OUTCOMES = outcomes.COLUMNS  # a column each in results and matrix_cells
+_COUNTS = ", ".join(OUTCOMES)
 SOURCES = ("training", "evaluation")
 MAX_RESULTS_PER_REQUEST = 10_000
 
@@ -49,6 +51,11 @@ class LeagueStore:
         self.blobs = BlobStore(blob_dir, create=not read_only)
         if not read_only:
             self.db.migrate()
+        for table in ("results", "matrix_cells"):
+            missing = [c for c in OUTCOMES if c not in self.db.columns(table)]
+            if missing:  # sim.outcome grew an outcome: a migration must add its columns first
+                raise RuntimeError(f"league database table {table} has no column for the outcomes {missing}; "
+                                   "add a migration in services/league_db/db.py")
         self._in_transaction = False
 
     def close(self):
@@ -137,9 +144,9 @@ class LeagueStore:
             self._ensure_run(run)
             for row in parsed:
                 cur = self.db.execute(
-                    "INSERT INTO results (result_id, run, predator_ckpt, prey_ckpt, caught, safe_zone, timeout,"
-                    " pred_fell, prey_fell, episodes, mean_time_to_capture, source, seeds, sim_version, recording, created)"
-                    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (result_id) DO NOTHING",
+                    f"INSERT INTO results (result_id, run, predator_ckpt, prey_ckpt, {_COUNTS}, episodes,"
+                    " mean_time_to_capture, source, seeds, sim_version, recording, created)"
+                    f" VALUES ({', '.join('?' * (len(OUTCOMES) + 11))}) ON CONFLICT (result_id) DO NOTHING",
                     (row["result_id"], run, row["predator_ckpt"], row["prey_ckpt"], *[row[o] for o in OUTCOMES],
                      row["episodes"], row["mean_time_to_capture"], row["source"], json.dumps(row["seeds"]),
                      row["sim_version"], row["recording"], time.time()),
@@ -191,25 +198,19 @@ class LeagueStore:
 
     def _add_to_aggregates(self, run: str, row: dict[str, Any]):
         counts = [row[o] for o in OUTCOMES]
-        capture_sum = (row["mean_time_to_capture"] or 0.0) * row["caught"]
+        capture_sum = (row["mean_time_to_capture"] or 0.0) * row[outcomes.Outcome.CAUGHT.name.lower()]
+        summed = ", ".join(f"{c} = matrix_cells.{c} + excluded.{c}" for c in (*OUTCOMES, "episodes", "capture_time_sum"))
         self.db.execute(
-            "INSERT INTO matrix_cells (run, predator_ckpt, prey_ckpt, source, caught, safe_zone, timeout, pred_fell,"
-            " prey_fell, episodes, capture_time_sum) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
-            " ON CONFLICT (run, predator_ckpt, prey_ckpt, source) DO UPDATE SET"
-            " caught = matrix_cells.caught + excluded.caught,"
-            " safe_zone = matrix_cells.safe_zone + excluded.safe_zone,"
-            " timeout = matrix_cells.timeout + excluded.timeout,"
-            " pred_fell = matrix_cells.pred_fell + excluded.pred_fell,"
-            " prey_fell = matrix_cells.prey_fell + excluded.prey_fell,"
-            " episodes = matrix_cells.episodes + excluded.episodes,"
-            " capture_time_sum = matrix_cells.capture_time_sum + excluded.capture_time_sum",
+            f"INSERT INTO matrix_cells (run, predator_ckpt, prey_ckpt, source, {_COUNTS}, episodes, capture_time_sum)"
+            f" VALUES ({', '.join('?' * (len(OUTCOMES) + 6))})"
+            f" ON CONFLICT (run, predator_ckpt, prey_ckpt, source) DO UPDATE SET {summed}",
             (run, row["predator_ckpt"], row["prey_ckpt"], row["source"], *counts, row["episodes"], capture_sum),
         )
-        prey_wins = row["safe_zone"] + row["timeout"]
-        falls = row["pred_fell"] + row["prey_fell"]
+        predator_wins, prey_wins = outcomes.predator_wins(row), outcomes.prey_wins(row)
+        falls = outcomes.falls(row)
         for ckpt, wins, losses in (
-            (row["predator_ckpt"], row["caught"], prey_wins),
-            (row["prey_ckpt"], prey_wins, row["caught"]),
+            (row["predator_ckpt"], predator_wins, prey_wins),
+            (row["prey_ckpt"], prey_wins, predator_wins),
         ):
             self.db.execute(
                 "INSERT INTO checkpoint_totals (run, checkpoint_id, source, games, wins, losses, falls)"
@@ -331,8 +332,8 @@ class LeagueStore:
             source_filter = " AND source = ?"
             params.append(source)
         cells = self.db.query(
-            "SELECT predator_ckpt, prey_ckpt, SUM(caught), SUM(safe_zone), SUM(timeout), SUM(pred_fell),"
-            f" SUM(prey_fell), SUM(episodes) FROM matrix_cells WHERE run = ?{source_filter}"
+            f"SELECT predator_ckpt, prey_ckpt, {', '.join(f'SUM({c})' for c in OUTCOMES)}, SUM(episodes)"
+            f" FROM matrix_cells WHERE run = ?{source_filter}"
             " GROUP BY predator_ckpt, prey_ckpt",
             params,
         )

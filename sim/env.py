@@ -144,6 +144,18 @@ class State:
     info: dict[str, Any]
 
 
+class Contacts(NamedTuple):
+    """One step's contact forces as the rewards and terminations read them, per role: the
+    normal force on each of the 5 penalized geom groups (trunk, 4 calves) from anything and from
+    walls and obstacles only, whether the latter is an invalid collision, and the feet's forces."""
+
+    penalized: dict
+    from_obstacles: dict
+    collided: dict
+    foot_normal: dict
+    foot_tangential: dict
+
+
 def _robot_state(qpos, qvel, r: RobotIds) -> RobotState:
     quat = qpos[r.root_qpos + 3 : r.root_qpos + 7]
     rot = geometry.quat_to_mat(quat)
@@ -447,37 +459,62 @@ class PredatorPreyEnv:
         low = robot.pos[2] - self.terrain.height(layout, robot.pos[:2]) < self.config.fall_min_height_m
         return tilted | inverted | low
 
+    # --- one env's step, as the list of its parts (each pure) --------------------------------
+
     def _step_one(self, state: State, actions):
-        cfg = self.config
         info = state.info
-        clipped_actions = {role: self.drive.clip_action(actions[role]) for role in ROLES}
-        target = jnp.stack([self.drive.target(clipped_actions[role]) for role in ROLES])  # [2, 12]
         layout = info["layout"]
         model = self.terrain.apply(self.model, layout)
+        clipped = {role: self.drive.clip_action(actions[role]) for role in ROLES}
+        data = self._physics(model, state.data, clipped)
+        robots = {role: _robot_state(data.qpos, data.qvel, self.ids.robot(role)) for role in ROLES}
+        step = info["step"] + 1
+        distance = planar_distance(robots["predator"], robots["prey"])
+        contacts = self._contacts(model, data)
+        fell = {role: self._fell(robots[role], layout) | (self.config.collision_termination & contacts.collided[role])
+                for role in ROLES}
+        outcome, terminated, truncated = self._outcome(robots, distance, step, fell, layout)
+        reward, metrics = self._rewards(info, data, robots, distance, contacts, fell, outcome, clipped)
+        histories = {role: jnp.concatenate([info["history"][role][1:], robots[role].proprio()[None]]) for role in ROLES}
+        obs = self._observe(robots, histories, step, contacts.foot_normal, layout)  # kept for bootstrapping
+        done = terminated | truncated
+        data, new_info, obs_next = self._auto_reset(info, data, done, robots, histories, obs, step, distance, clipped)
+        new_info.update(terminated=terminated.astype(jnp.float32), truncated=truncated.astype(jnp.float32))
+        metrics.update(distance_m=distance, terrain_level=layout["level"], episode_length=step,
+                       at_level_cap=(layout["level"] == info["level_cap"]).astype(jnp.float32))
+        return State(data=data, obs=obs_next, reward=reward, done=done.astype(jnp.float32), outcome=outcome,
+                     metrics=metrics, info=new_info)
+
+    def _physics(self, model, data, clipped_actions):
+        """`substeps` MJX steps; the PD law runs at the physics rate, on each substep's own joint
+        state, toward the targets of this step's actions."""
+        target = jnp.stack([self.drive.target(clipped_actions[role]) for role in ROLES])  # [2, 12]
 
         def substep(d, _):
-            # The PD law runs at the physics rate, on each substep's own joint state.
             torque = self.drive.torque(target, d.qpos[self._joint_qpos], d.qvel[self._joint_qvel])
             d = d.replace(ctrl=d.ctrl.at[self._actuators].set(torque))
             return mjx.step(model, d), None
 
-        data, _ = jax.lax.scan(substep, state.data, None, length=cfg.substeps)
+        data, _ = jax.lax.scan(substep, data, None, length=self.config.substeps)
+        return data
 
-        robots = {role: _robot_state(data.qpos, data.qvel, self.ids.robot(role)) for role in ROLES}
-        step = info["step"] + 1
-        distance = planar_distance(robots["predator"], robots["prey"])
-        gap_rate = (distance - info["prev_distance"]) / self.ctrl_dt_s
-        normal, tangential, obstacle_normal = self._geom_contact_forces(model, data)
-        penalized = {role: self._penalized_geoms(role) for role in ROLES}
-        collided = {
-            role: jnp.any(jnp.stack([obstacle_normal[g].sum() for g in penalized[role]]) > cfg.collision_force_n)
-            for role in ROLES
-        }
-        fell = {role: self._fell(robots[role], layout) for role in ROLES}
-        if cfg.collision_termination:
-            fell = {role: fell[role] | collided[role] for role in ROLES}
+    def _contacts(self, model, data) -> "Contacts":
+        """What the rewards and terminations read from the contacts, each summed once."""
+        normal, tangential, obstacle = self._geom_contact_forces(model, data)
+        penalized, from_obstacles, collided, foot_normal, foot_tangential = {}, {}, {}, {}, {}
+        for role in ROLES:
+            groups = self._penalized_geoms(role)
+            penalized[role] = jnp.stack([normal[g].sum() for g in groups])
+            from_obstacles[role] = jnp.stack([obstacle[g].sum() for g in groups])
+            collided[role] = jnp.any(from_obstacles[role] > self.config.collision_force_n)
+            feet = self.ids.robot(role).foot_geoms
+            foot_normal[role], foot_tangential[role] = normal[feet], tangential[feet]
+        return Contacts(penalized, from_obstacles, collided, foot_normal, foot_tangential)
 
-        # --- outcome ---
+    def _outcome(self, robots, distance, step, fell, layout):
+        """-> (outcome code, terminated, truncated): the events of this step, the first of
+        PRIORITY winning when several happen at once."""
+        cfg = self.config
         events = {
             Outcome.CAUGHT: distance < cfg.capture_radius_m,
             Outcome.SAFE_ZONE: self.terrain.in_safe_zone(layout, robots["prey"].pos[:2]),
@@ -490,17 +527,16 @@ class PredatorPreyEnv:
             outcome = jnp.where(events[code], jnp.int32(code), outcome)
         terminated = jnp.isin(outcome, jnp.array([int(o) for o in TERMINATED]))
         truncated = jnp.isin(outcome, jnp.array([int(o) for o in TRUNCATED]))
-        done = terminated | truncated
+        return outcome, terminated, truncated
 
-        # --- rewards ---
-        foot_normal = {}
-        reward, metrics = {}, {}
+    def _rewards(self, info, data, robots, distance, contacts, fell, outcome, clipped_actions):
+        """-> (reward per role [3 groups], metrics): sim/rewards.py's tables on this step."""
+        cfg = self.config
+        gap_rate = (distance - info["prev_distance"]) / self.ctrl_dt_s
         time_to_go = (cfg.episode_steps - info["step"]) / cfg.episode_steps
+        reward, metrics = {}, {}
         for role in ROLES:
-            r = self.ids.robot(role)
             me = robots[role]
-            foot_normal[role] = normal[r.foot_geoms]
-            torque = data.actuator_force[r.actuators]
             x = rewards.RewardInputs(
                 lin_vel_body=me.lin_vel_body,
                 ang_vel_body=me.ang_vel_body,
@@ -510,12 +546,12 @@ class PredatorPreyEnv:
                 prev_joint_vel=info["prev_joint_vel"][role],
                 action=clipped_actions[role],
                 prev_action=info["prev_action"][role],
-                torque=torque,
+                torque=data.actuator_force[self.ids.robot(role).actuators],
                 prev_torque=info["prev_torque"][role],
-                penalized_contact_force=jnp.stack([normal[g].sum() for g in penalized[role]]),
-                obstacle_contact_force=jnp.stack([obstacle_normal[g].sum() for g in penalized[role]]),
-                foot_force_normal=foot_normal[role],
-                foot_force_tangential=tangential[r.foot_geoms],
+                penalized_contact_force=contacts.penalized[role],
+                obstacle_contact_force=contacts.from_obstacles[role],
+                foot_force_normal=contacts.foot_normal[role],
+                foot_force_tangential=contacts.foot_tangential[role],
                 gap_rate=gap_rate,
                 caught=outcome == Outcome.CAUGHT,
                 safe_zone=outcome == Outcome.SAFE_ZONE,
@@ -527,17 +563,14 @@ class PredatorPreyEnv:
             reward[role], role_metrics = rewards.role_rewards(role, x, cfg.reward)
             metrics.update(role_metrics)
             metrics[f"planar_speed/{role}"] = jnp.linalg.norm(me.lin_vel_world[:2])
-            metrics[f"collided/{role}"] = collided[role].astype(jnp.float32)
+            metrics[f"collided/{role}"] = contacts.collided[role].astype(jnp.float32)
+        return reward, metrics
 
-        # --- observations of the state this step reached (kept for bootstrapping) ---
-        histories = {
-            role: jnp.concatenate([info["history"][role][1:], robots[role].proprio()[None]])
-            for role in ROLES
-        }
-        obs = self._observe(robots, histories, step, foot_normal, layout)
-
-        # --- auto-reset of finished envs (a new layout under the env's level cap) ---
+    def _auto_reset(self, info, data, done, robots, histories, obs, step, distance, clipped_actions):
+        """A finished env starts a new episode (a new layout under its level cap): -> (data, the
+        next info without terminated / truncated, the observation the policy sees next)."""
         rng, layout_key, spawn_key = jax.random.split(info["rng"], 3)
+        layout = info["layout"]
         layout0 = self.terrain.sample_layout(layout_key, info["level_cap"])
         spawn = self.terrain.sample_spawn(spawn_key, layout0)
         qpos0, qvel0, robots0, histories0 = self._episode_start(spawn, layout0)
@@ -565,8 +598,6 @@ class PredatorPreyEnv:
             "prev_joint_vel": {role: pick(zeros12, robots[role].joint_vel) for role in ROLES},
             "history": pick(histories0, histories),
             "prev_distance": pick(planar_distance(robots0["predator"], robots0["prey"]), distance),
-            "terminated": terminated.astype(jnp.float32),
-            "truncated": truncated.astype(jnp.float32),
             "final_critic_obs": {role: obs[role]["critic"] for role in ROLES},
             "episode_length": step,
             "layout": pick(layout0, layout),
@@ -581,19 +612,7 @@ class PredatorPreyEnv:
             # the kinematics of the picked qpos under the picked layout give the geom poses.
             seen = mjx.kinematics(self.terrain.apply(self.model, new_info["layout"]), data)
             obs_next = self._with_vision(obs_next, seen, new_info["layout"])
-        metrics["distance_m"] = distance
-        metrics["terrain_level"] = layout["level"]
-        metrics["at_level_cap"] = (layout["level"] == info["level_cap"]).astype(jnp.float32)
-        metrics["episode_length"] = step
-        return State(
-            data=data,
-            obs=obs_next,
-            reward=reward,
-            done=done.astype(jnp.float32),
-            outcome=outcome,
-            metrics=metrics,
-            info=new_info,
-        )
+        return data, new_info, obs_next
 
     def _step(self, state: State, actions):
         """Batched step. actions: {"predator": [B, 12], "prey": [B, 12]} in [-1, 1]."""

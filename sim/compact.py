@@ -232,12 +232,61 @@ def with_behaviour_log_prob(layout: Layout, c: CompactTrajectory, networks, para
     return c._replace(log_prob=gaussian_log_prob(c.action.astype(jnp.float32), mean, log_std))
 
 
+# --- the truncated-step list: padded to a fixed length on the card, unpadded on the wire ---
+
+
+def unpadded_truncations(c: CompactTrajectory) -> tuple[np.ndarray, np.ndarray]:
+    """The real entries of the truncated-step list (the -1 padding dropped): (index, features)."""
+    idx = np.asarray(c.truncated_index)
+    valid = idx >= 0
+    return idx[valid].astype(np.int32), np.asarray(c.truncated_features)[valid]
+
+
+def padded_truncations(idx: np.ndarray, features: np.ndarray, size: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The list padded with index -1 to `size` entries (one compiled shape for the learner)."""
+    pad = size - len(idx)
+    return (np.concatenate([np.asarray(idx, np.int32), -np.ones(pad, np.int32)]),
+            np.concatenate([np.asarray(features, np.float16), np.zeros((pad, width), np.float16)]))
+
+
+def join(items: list[CompactTrajectory]) -> CompactTrajectory:
+    """Trajectories side by side along the env axis (same T, any env counts), the truncated
+    steps' flat indices re-based onto the joined envs; the list keeps the sum of their lengths."""
+    if len(items) == 1:
+        return items[0]
+    out = {name: np.concatenate([getattr(c, name) for c in items], axis=axis)
+           for name, axis in ENV_AXIS.items() if axis is not None}
+    widths = [c.log_prob.shape[1] for c in items]
+    total_b, offsets = sum(widths), np.cumsum([0, *widths[:-1]])
+    idx, feats = [], []
+    for c, B, offset in zip(items, widths, offsets):
+        flat, f = unpadded_truncations(c)
+        idx.append((flat // B) * total_b + flat % B + offset)
+        feats.append(f)
+    out["truncated_index"], out["truncated_features"] = padded_truncations(
+        np.concatenate(idx), np.concatenate(feats), sum(len(c.truncated_index) for c in items),
+        items[0].truncated_features.shape[-1])
+    return CompactTrajectory(**out)
+
+
+def join_vision(items: list[VisionCompact]) -> VisionCompact:
+    """Vision fields side by side along their env axes (what `join` does for the rest)."""
+    if len(items) == 1:
+        return items[0]
+    return VisionCompact(**{name: np.concatenate([getattr(v, name) for v in items], axis=axis)
+                            for name, axis in VISION_ENV_AXIS.items()})
+
+
+def join_with_vision(items: list[tuple]) -> tuple:
+    """(CompactTrajectory, VisionCompact | None) pairs (what a learner batches) -> one pair."""
+    vision = None if items[0][1] is None else join_vision([v for _, v in items])
+    return join([c for c, _ in items]), vision
+
+
 def to_arrays(c: CompactTrajectory) -> dict[str, np.ndarray]:
     """Host numpy arrays for the wire; the padded (-1) truncation entries are dropped."""
     arrays = {name: np.asarray(value) for name, value in c._asdict().items()}
-    valid = arrays["truncated_index"] >= 0
-    arrays["truncated_index"] = arrays["truncated_index"][valid]
-    arrays["truncated_features"] = arrays["truncated_features"][valid]
+    arrays["truncated_index"], arrays["truncated_features"] = unpadded_truncations(c)
     return arrays
 
 
@@ -262,9 +311,7 @@ def from_arrays(arrays: dict[str, np.ndarray], layout: Layout, max_truncated: in
         raise ValueError("truncated list has the wrong shape or is too long")
     if k and (arrays["truncated_index"].min() < 0 or arrays["truncated_index"].max() >= T * B):
         raise ValueError("truncated index out of range")
-    pad = max_truncated - k
-    idx = np.concatenate([arrays["truncated_index"].astype(np.int32), -np.ones(pad, np.int32)])
-    feats = np.concatenate([arrays["truncated_features"], np.zeros((pad, F), np.float16)])
+    idx, feats = padded_truncations(arrays["truncated_index"], arrays["truncated_features"], max_truncated, F)
     return CompactTrajectory(**{**{n: arrays[n] for n in names}, "truncated_index": idx, "truncated_features": feats})
 
 

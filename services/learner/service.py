@@ -457,7 +457,7 @@ class Learner:
                     items.append(trajectory)
                 continue
             try:
-                batch = Batch(items, self.place(_concat([trajectory[:2] for trajectory, _ in items])))
+                batch = Batch(items, self.place(compact.join_with_vision([trajectory[:2] for trajectory, _ in items])))
             except ValueError as err:
                 self.rejected("join_error", f"{len(items)} trajectories: {err}")
                 items = []
@@ -519,43 +519,6 @@ class UpdateLog:
 
     def close(self):
         self.out.close()
-
-
-def _concat(items: list[tuple]) -> tuple:
-    """(CompactTrajectory, VisionCompact | None) pairs side by side along the env axis (same T)."""
-    if len(items) == 1:
-        return items[0]
-    vision = None
-    if items[0][1] is not None:
-        vision = compact.VisionCompact(**{
-            name: np.concatenate([getattr(v, name) for _, v in items], axis=axis)
-            for name, axis in compact.VISION_ENV_AXIS.items()})
-    return _concat_compact([c for c, _ in items]), vision
-
-
-def _concat_compact(items: list[compact.CompactTrajectory]) -> compact.CompactTrajectory:
-    """Trajectories side by side along the env axis (same T, any env counts); truncation indices
-    re-based."""
-    out = {}
-    for name, axis in compact.ENV_AXIS.items():
-        if axis is not None:  # the truncated-step list is re-based below
-            out[name] = np.concatenate([getattr(c, name) for c in items], axis=axis)
-    widths = [c.log_prob.shape[1] for c in items]
-    total_b, offsets = sum(widths), np.cumsum([0, *widths[:-1]])
-    idx, feats = [], []
-    for c, B, offset in zip(items, widths, offsets):
-        valid = np.asarray(c.truncated_index) >= 0
-        flat = np.asarray(c.truncated_index)[valid]
-        t, b = flat // B, flat % B
-        idx.append(t * total_b + b + offset)
-        feats.append(np.asarray(c.truncated_features)[valid])
-    k = len(items[0].truncated_index) * len(items)
-    idx = np.concatenate(idx).astype(np.int32)
-    feats = np.concatenate(feats)
-    pad = k - len(idx)
-    out["truncated_index"] = np.concatenate([idx, -np.ones(pad, np.int32)])
-    out["truncated_features"] = np.concatenate([feats, np.zeros((pad, feats.shape[-1]), np.float16)])
-    return compact.CompactTrajectory(**out)
 
 
 def main(args) -> int:

@@ -1,9 +1,11 @@
-"""The learner's batching of several trajectories (learner.trajectories_per_update > 1)."""
+"""Joining several trajectories along the env axis (sim/compact.py; the learner's batches when
+learner.trajectories_per_update > 1)."""
 
 import numpy as np
 
-from services.learner.service import _concat
 from sim import compact
+
+_concat = compact.join_with_vision
 
 
 def _item(rng, T=4, B=3, F=5):

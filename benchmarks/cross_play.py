@@ -36,7 +36,7 @@ class EnvFile:
 def env_section_of(metadata: dict, config: str | None):
     """The [env] a checkpoint was trained in (or the profile's, with --config)."""
     if config is not None:
-        return config_lib.load_toml(EnvFile, config, only=("env",)).env
+        return config_lib.load_sections(EnvFile, config).env
     try:
         return config_lib.EnvSection.of_checkpoint(metadata)
     except config_lib.ConfigError as err:

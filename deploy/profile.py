@@ -244,22 +244,17 @@ def run_dir(sections: DeploySections) -> pathlib.Path:
 
 def check(path: pathlib.Path) -> None:
     """Builds every section with its owner's config class; raises ConfigError on anything wrong."""
-    from services.common.zenoh_session import RouterSection, ZenohConfig
-    from services.common.config import EnvSection
-    from services.actor_pool.service import ActorPoolConfig
-    from services.evaluator.matchmaking import MatchmakingConfig
-    from services.evaluator.service import EvaluatorConfig
-    from services.league_db.service import LeagueDbConfig
-    from services.learner.ppo import PPOConfig
-    from services.learner.service import LearnerServiceConfig
-    from services.learner.estimator_training import EstimatorTrainConfig
-    from sim.terrain.config import CurriculumConfig
+    from services.actor_pool.service import ActorPoolFile
+    from services.common.zenoh_session import RouterFile
+    from services.evaluator.service import EvaluatorFile
+    from services.league_db.service import ServiceFile
+    from services.learner.service import LearnerFile
 
-    sections = {"run": RunSection, "zenoh": ZenohConfig, "env": EnvSection, "league_db": LeagueDbConfig,
-                "learner": LearnerServiceConfig, "ppo": PPOConfig, "actor_pool": ActorPoolConfig,
-                "evaluator": EvaluatorConfig, "matchmaking": MatchmakingConfig, "deploy": DeployConfig,
-                "router": RouterSection, "dashboard": DashboardConfig, "curriculum": CurriculumConfig,
-                "estimator": EstimatorTrainConfig}
+    # Every section any service reads, with the class that service reads it with, plus [deploy]
+    # and [dashboard] (its class lives in services/common, so nothing here imports the dashboard).
+    sections: dict[str, type] = {"deploy": DeployConfig, "dashboard": DashboardConfig}
+    for service_file in (ServiceFile, LearnerFile, ActorPoolFile, EvaluatorFile, RouterFile):
+        sections.update(typing.get_type_hints(service_file))
     # made with real (not string) annotations, so the loader's type hints resolve
     Profile = dataclasses.make_dataclass(
         "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],

@@ -458,10 +458,10 @@ def _service_counters(state) -> dict[str, str]:
         from services.common.plumbing import query_status
         from services.common.zenoh_session import open_session
 
-        from services.common.config import load_toml
+        from services.common.config import load_sections
         from services.common.zenoh_session import ZenohFile
 
-        zcfg = load_toml(ZenohFile, state["profile"], only=("zenoh",)).zenoh
+        zcfg = load_sections(ZenohFile, state["profile"]).zenoh
         connect = zcfg.connect if zcfg.mode == "client" else (state["endpoints"]["league_db"],)
         session = open_session(zcfg.as_client(connect))
     except Exception:

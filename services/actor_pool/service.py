@@ -41,7 +41,7 @@ import time
 from typing import Any
 
 from services.actor_pool.pace import PaceThrottle
-from services.common.config import EnvSection, RunSection, command_overrides, load_toml
+from services.common.config import EnvSection, RunSection, command_overrides, load_sections
 from services.common.files import write_atomic
 from services.common.progress import progress
 from services.common.zenoh_session import ZenohConfig
@@ -102,7 +102,7 @@ class ActorPoolFile:
 
 
 def load_actor_pool_file(path, overrides=None) -> ActorPoolFile:
-    return load_toml(ActorPoolFile, path, overrides, only=("run", "zenoh", "env", "actor_pool", "curriculum"))
+    return load_sections(ActorPoolFile, path, overrides)
 
 
 class Worker:

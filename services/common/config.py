@@ -120,6 +120,12 @@ def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str
     return from_mapping(cls, mapping)
 
 
+def load_sections(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str, Any] | None = None) -> T:
+    """A service's own tables of a whole-run profile: those named by `cls`'s fields (the
+    others belong to other services), each validated key by key."""
+    return load_toml(cls, path, overrides, only=tuple(f.name for f in dataclasses.fields(cls)))
+
+
 def parse_set(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
     """`--set section.key=value` items -> dotted overrides for `load_toml`. The value is read as
     a TOML value (`3`, `2.5`, `true`, `[1, 2]`, `"text"`); anything that is not one is a string."""

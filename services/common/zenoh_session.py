@@ -19,7 +19,7 @@ import json
 
 import zenoh
 
-from services.common.config import RunSection, command_overrides, load_toml
+from services.common.config import RunSection, command_overrides, load_sections
 
 HUB_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -139,7 +139,7 @@ def router_main(args) -> int:
     import threading
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")
-    file = load_toml(RouterFile, args.config, command_overrides(args), only=("run", "zenoh", "router"))
+    file = load_sections(RouterFile, args.config, command_overrides(args))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -214,7 +214,7 @@ def log_geometry(rec: rr.RecordingStream, model) -> None:
 
 
 def log_terrain(rec: rr.RecordingStream, layout_json: str | None) -> None:
-    """A recorded match's terrain layout (services.evaluator.recording.layout_json): its boxes
+    """A recorded match's terrain layout (services.common.recording.layout_json): its boxes
     under world/terrain and the safe zone, static. Nothing for a terrain without geometry."""
     layout = json.loads(layout_json) if layout_json else {}
     boxes = layout.get("boxes", [])
@@ -231,7 +231,7 @@ def log_terrain(rec: rr.RecordingStream, layout_json: str | None) -> None:
 
 
 def log_match(rec: rr.RecordingStream, match: dict[str, Any], dt_s: float) -> None:
-    """A recording (services.evaluator.recording.read_match) on the match timeline."""
+    """A recording (services.common.recording.read_match) on the match timeline."""
     traces: dict[str, list] = {"pred": [], "prey": []}
     for t, (tf, step) in enumerate(zip(match["transforms"], match["steps"])):
         rec.set_time(MATCH_TIMELINE, duration=t * dt_s)
@@ -253,7 +253,7 @@ def log_match(rec: rr.RecordingStream, match: dict[str, Any], dt_s: float) -> No
 
 def replay(source: str, out: str | None, file: DashboardFile) -> pathlib.Path | None:
     """A recorded match into an .rrd (with `out`) or into a running dashboard."""
-    from services.evaluator.recording import read_match
+    from services.common.recording import read_match
 
     path = pathlib.Path(source)
     if not path.is_file():
@@ -381,7 +381,7 @@ class Dashboard:
                     rec.log(f"learners/{s['role']}/{k}", rr.Scalars(v))
 
     def log_new_recordings(self, rec, directory: pathlib.Path, dt_s: float):
-        from services.evaluator.recording import read_match
+        from services.common.recording import read_match
 
         files = sorted(directory.glob("*.mcap"))
         new = [f for f in files if f.name not in self.shown]

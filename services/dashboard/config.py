@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from services.common.config import DashboardConfig, EnvSection, RunSection, load_toml
+from services.common.config import DashboardConfig, EnvSection, RunSection, load_sections
 from services.common.zenoh_session import ZenohConfig
 
 
@@ -20,4 +20,4 @@ class DashboardFile:
 
 
 def load_dashboard_file(path, overrides=None) -> DashboardFile:
-    return load_toml(DashboardFile, path, overrides, only=("run", "zenoh", "env", "dashboard"))
+    return load_sections(DashboardFile, path, overrides)

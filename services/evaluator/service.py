@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from services.common import codec, keys
-from services.common.config import EnvSection, RunSection, command_overrides, load_toml
+from services.common.config import EnvSection, RunSection, command_overrides, load_sections
 from services.common.files import write_atomic
 from services.common.metrics_log import MetricsLog
 from services.common.progress import progress
@@ -102,7 +102,7 @@ class EvaluatorFile:
 
 
 def load_evaluator_file(path, overrides=None) -> EvaluatorFile:
-    return load_toml(EvaluatorFile, path, overrides, only=("run", "zenoh", "env", "evaluator", "matchmaking"))
+    return load_sections(EvaluatorFile, path, overrides)
 
 
 class ParamsCache:
@@ -340,7 +340,7 @@ class Evaluator:
     def _record(self, result, res, seeds, layout) -> pathlib.Path:
         """The round's first lane (first episode of its first cell) as an MCAP file, with
         that lane's terrain layout (what a replay draws)."""
-        from services.evaluator import recording
+        from services.common import recording
 
         length = int(res.length[0])
         outcome = outcomes.NAMES.get(int(res.outcome[0]), "none")

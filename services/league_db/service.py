@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 
 from services.common import codec, keys
-from services.common.config import RunSection, command_overrides, load_toml
+from services.common.config import RunSection, command_overrides, load_sections
 from services.common.plumbing import Rejections
 from services.common.zenoh_session import ZenohConfig, open_session
 from services.league_db.store import LeagueStore, RequestError
@@ -61,7 +61,7 @@ class ServiceFile:
 
 
 def load_service_file(path, overrides=None) -> ServiceFile:
-    return load_toml(ServiceFile, path, overrides, only=("run", "league_db", "zenoh"))
+    return load_sections(ServiceFile, path, overrides)
 
 
 class LeagueDbService:

@@ -62,7 +62,7 @@ def load_policy(path: pathlib.Path, env_config: str | None = None):
         raise ExportError(f"{path}: the metadata names no role (predator or prey)")
     try:
         if env_config is not None:
-            section = config_lib.load_toml(_EnvFile, env_config, only=("env",)).env
+            section = config_lib.load_sections(_EnvFile, env_config).env
         else:
             section = config_lib.EnvSection.of_checkpoint(metadata)
     except config_lib.ConfigError as err:

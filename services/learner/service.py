@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from services.common import checkpoint, keys, wire
-from services.common.config import EnvSection, RunSection, command_overrides, load_toml, to_mapping
+from services.common.config import EnvSection, RunSection, command_overrides, load_sections, to_mapping
 from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
 from services.common.metrics_log import MetricsLog
 from services.common.plumbing import BoundedInbox, Rejections, bulk_publisher, declare_status
@@ -94,7 +94,7 @@ class LearnerFile:
 
 
 def load_learner_file(path, overrides=None) -> LearnerFile:
-    return load_toml(LearnerFile, path, overrides, only=("run", "zenoh", "env", "learner", "ppo", "estimator"))
+    return load_sections(LearnerFile, path, overrides)
 
 
 def params_message(role: str, state: ppo.LearnerState, version: int, checkpoint_id: str) -> bytes:

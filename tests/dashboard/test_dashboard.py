@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.evaluator import recording
+from services.common import recording
 from sim import make_env
 from sim.networks import PolicyNetworks, policy_params
 from sim.rollout import RECORDED_SCALARS, make_match_runner

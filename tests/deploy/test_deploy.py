@@ -148,10 +148,11 @@ def test_a_local_run_registers_checkpoints_fills_the_matrix_and_shows_standings(
     state = json.loads(status.stdout)
     assert state["supervisor_alive"] and all(s["alive"] for s in state["services"].values()), state
     # The warm-up milestones reach the deploy/up terminal (here its log, as it was detached).
-    said = (run.tmp / "run" / "logs" / "supervisor.log").read_text()
+    said = lambda: (run.tmp / "run" / "logs" / "supervisor.log").read_text()  # noqa: E731
     for milestone in ("learner_predator: learner predator serving", "actor_pool: actor", "first checkpoint",
                       "evaluator: evaluator compiled", "evaluator: round "):
-        assert milestone in said, (milestone, said[-3000:])
+        # (a round's line follows its results into the log: give it a moment)
+        _wait(lambda: milestone in said(), 60, f"the milestone {milestone!r} in the deploy/up output", run)
 
 
 def answering(run, service):

@@ -151,8 +151,11 @@ class Supervisor:
         import tomllib
 
         raw = tomllib.loads(self.profile.read_text())
-        return {"league_db": raw.get("league_db", {}).get("endpoint", "tcp/127.0.0.1:7447"),
-                "zenoh_connect": raw.get("zenoh", {}).get("connect", ["tcp/127.0.0.1:7447"])}
+        # Raw TOML: the supervisor must not import Zenoh (it forks its children), and the typed
+        # sections live beside the Zenoh session code. `deploy.profile check` validated them.
+        hub = "tcp/127.0.0.1:7447"  # services.common.zenoh_session.HUB_ENDPOINT, which imports zenoh
+        return {"league_db": raw.get("league_db", {}).get("endpoint", hub),
+                "zenoh_connect": raw.get("zenoh", {}).get("connect", [hub])}
 
     def say(self, text: str):
         print(f"{time.strftime('%H:%M:%S')} pounce[{self.run}] {text}", flush=True)
@@ -455,15 +458,11 @@ def _service_counters(state) -> dict[str, str]:
     """A few live numbers per service from their status queryables (best effort, 2 s)."""
     try:
         from services.common import keys
-        from services.common.plumbing import query_status
-        from services.common.zenoh_session import open_session
-
         from services.common.config import load_sections
-        from services.common.zenoh_session import ZenohFile
+        from services.common.plumbing import query_status
+        from services.common.zenoh_session import ZenohFile, open_hub_client
 
-        zcfg = load_sections(ZenohFile, state["profile"]).zenoh
-        connect = zcfg.connect if zcfg.mode == "client" else (state["endpoints"]["league_db"],)
-        session = open_session(zcfg.as_client(connect))
+        session = open_hub_client(load_sections(ZenohFile, state["profile"]).zenoh, state["endpoints"]["league_db"])
     except Exception:
         return {}
     try:

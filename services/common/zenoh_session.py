@@ -100,6 +100,14 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
     return zenoh.open(build_config(cfg))
 
 
+def open_hub_client(cfg: ZenohConfig, hub_endpoint: str = HUB_ENDPOINT) -> zenoh.Session:
+    """A client session of this host's router (the hub on one machine) with the profile's
+    credentials: what a command that asks the running services (league standings, deploy
+    status) opens. Raises zenoh.ZError when nothing listens there."""
+    connect = cfg.connect if cfg.mode == "client" else (hub_endpoint,)
+    return open_session(cfg.as_client(connect))
+
+
 @dataclasses.dataclass(frozen=True)
 class RouterSection:
     """[router] of a host that has no league_db: its own router, linked to the others."""

@@ -17,14 +17,12 @@ from sim import outcome as outcomes
 
 def _via_service(cfg, run: str, op: str, body: dict[str, Any]):
     from services.common.league_client import LeagueClient, LeagueUnavailable
-    from services.common.zenoh_session import open_session
+    from services.common.zenoh_session import open_hub_client
 
     import zenoh
 
     try:
-        # a client of this host's router (the hub on one machine), with the profile's credentials
-        connect = cfg.zenoh.connect if cfg.zenoh.mode == "client" else (cfg.league_db.endpoint,)
-        session = open_session(cfg.zenoh.as_client(connect))
+        session = open_hub_client(cfg.zenoh, cfg.league_db.endpoint)
     except zenoh.ZError:  # no router listening: no service runs
         return None
     try:

@@ -26,7 +26,7 @@ import zenoh
 from services.common import codec, keys
 from services.common.config import RunSection, command_overrides, load_sections
 from services.common.plumbing import Rejections
-from services.common.zenoh_session import ZenohConfig, open_session
+from services.common.zenoh_session import HUB_ENDPOINT, ZenohConfig, open_session
 from services.league_db.store import LeagueStore, RequestError
 
 log = logging.getLogger("pounce.league_db")
@@ -38,7 +38,7 @@ WRITE_OPS = {"register_checkpoint", "results", "ratings"}
 class LeagueDbConfig:
     db_url: str = "sqlite:///runs/league/league.sqlite"
     blob_dir: str = "runs/league/blobs"
-    endpoint: str = "tcp/127.0.0.1:7447"
+    endpoint: str = HUB_ENDPOINT
     """The hub endpoint this router listens on (loopback by default)."""
     connect: tuple[str, ...] = ()
     """Other routers to connect to (several hosts)."""

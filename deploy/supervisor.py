@@ -37,7 +37,7 @@ from typing import Any
 
 from deploy.mps import MpsDaemon, MpsError, control_binary
 from deploy.profile import ROOT, START_ORDER, DeploySections, dump_toml, load_deploy, read_profile, resolve, run_dir
-from services.common.config import ConfigError
+from services.common.config import HUB_ENDPOINT, ConfigError
 from services.common.files import write_atomic
 from services.common.progress import milestones
 
@@ -153,9 +153,8 @@ class Supervisor:
         raw = tomllib.loads(self.profile.read_text())
         # Raw TOML: the supervisor must not import Zenoh (it forks its children), and the typed
         # sections live beside the Zenoh session code. `deploy.profile check` validated them.
-        hub = "tcp/127.0.0.1:7447"  # services.common.zenoh_session.HUB_ENDPOINT, which imports zenoh
-        return {"league_db": raw.get("league_db", {}).get("endpoint", hub),
-                "zenoh_connect": raw.get("zenoh", {}).get("connect", [hub])}
+        return {"league_db": raw.get("league_db", {}).get("endpoint", HUB_ENDPOINT),
+                "zenoh_connect": raw.get("zenoh", {}).get("connect", [HUB_ENDPOINT])}
 
     def say(self, text: str):
         print(f"{time.strftime('%H:%M:%S')} pounce[{self.run}] {text}", flush=True)

@@ -21,6 +21,9 @@ from sim.vision_config import EstimatorConfig, LidarConfig
 T = TypeVar("T")
 
 
+# The hub: league_db's Zenoh router, which every process of a one-machine run dials.
+HUB_ENDPOINT = "tcp/127.0.0.1:7447"
+
 class ConfigError(ValueError):
     """A config file or override that does not fit its schema."""
 

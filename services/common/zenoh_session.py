@@ -19,9 +19,8 @@ import json
 
 import zenoh
 
-from services.common.config import RunSection, command_overrides, load_sections
+from services.common.config import HUB_ENDPOINT, RunSection, command_overrides, load_sections
 
-HUB_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -174,7 +174,6 @@ class DashboardConfig:
     grpc_port: int = 9876
     web_port: int = 9090
     refresh_s: float = 5.0
-    recordings_dir: str = "runs/{run}/recordings"
     run_dir: str = "runs/{run}"
     """Where the learners' and the evaluator's metrics.jsonl are (learner_<role>/, evaluator/)."""
     memory_limit: str = "25%"

@@ -321,21 +321,21 @@ class Dashboard:
             except Exception:
                 time.sleep(0.2)
         log_geometry(rec, env.mj_model)
-        recordings = pathlib.Path(self.cfg.recordings_dir.format(run=self.run))
         curves = CurveFiles(pathlib.Path(self.cfg.run_dir.format(run=self.run)))
         try:
             with open_session(self.file.zenoh) as session:
                 league = LeagueClient(session, self.run, timeout_s=5.0)
                 while not self.stop.is_set():
                     rec.set_time(WALL_TIMELINE, timestamp=time.time())
+                    matches = []
                     try:
-                        self.log_league(rec, league)
+                        matches = self.log_league(rec, league)
                     except (LeagueError, LeagueUnavailable) as err:
                         log.warning("league_db: %s", err)
                     self.log_learners(rec, session)
                     log_curves(rec, curves.new_rows())
                     rec.set_time(WALL_TIMELINE, timestamp=time.time())
-                    self.log_new_recordings(rec, recordings, env.ctrl_dt_s)
+                    self.log_new_recordings(rec, matches, env.ctrl_dt_s)
                     if self.server.poll() is not None:
                         raise RuntimeError(f"the Rerun server exited with {self.server.returncode}")
                     self.stop.wait(self.cfg.refresh_s)
@@ -368,6 +368,7 @@ class Dashboard:
             if row["rating"] is not None:
                 step = row["checkpoint_id"].rsplit(":", 1)[-1]
                 rec.log(f"ratings/{row['role']}/{step}", rr.Scalars(row["rating"]))
+        return matches
 
     def log_learners(self, rec, session):
         from services.common import keys
@@ -380,17 +381,20 @@ class Dashboard:
                 for k, v in (s.get("metrics") or {}).items():
                     rec.log(f"learners/{s['role']}/{k}", rr.Scalars(v))
 
-    def log_new_recordings(self, rec, directory: pathlib.Path, dt_s: float):
+    def log_new_recordings(self, rec, matches: list[dict[str, Any]], dt_s: float):
+        """The newest recorded match not shown yet, found through its result's `recording`
+        field (the evaluator's path), drawn in 3D; older ones stay one replay away."""
         from services.common.recording import read_match
 
-        files = sorted(directory.glob("*.mcap"))
-        new = [f for f in files if f.name not in self.shown]
-        if new:
-            latest = new[-1]  # only the newest match is shown in 3D; older ones stay one replay away
-            match = read_match(latest)
-            log_terrain(rec, match["metadata"].get("terrain_layout"))
-            log_match(rec, match, dt_s)
-            self.shown.update(f.name for f in new)
+        new = [m for m in matches if m.get("recording") and m["result_id"] not in self.shown]  # newest first
+        for m in new:
+            path = pathlib.Path(m["recording"])
+            if path.is_file():
+                match = read_match(path)
+                log_terrain(rec, match["metadata"].get("terrain_layout"))
+                log_match(rec, match, dt_s)
+                break
+        self.shown.update(m["result_id"] for m in new)
 
 
 def main(args) -> int:

@@ -157,7 +157,7 @@ def test_the_dashboard_binds_nothing_but_loopback(tmp_path):
     grpc, web, hub = free_port(), free_port(), free_port()
     profile = tmp_path / "profile.toml"
     profile.write_text(f'[run]\nname = "t"\n[zenoh]\nconnect = ["tcp/127.0.0.1:{hub}"]\n'
-                       f'[dashboard]\ngrpc_port = {grpc}\nweb_port = {web}\nrecordings_dir = "{tmp_path}/rec"\n')
+                       f'[dashboard]\ngrpc_port = {grpc}\nweb_port = {web}\nrun_dir = "{tmp_path}/run"\n')
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "dashboard", "--config", str(profile)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
@@ -269,3 +269,22 @@ def test_the_dashboard_shows_standings_and_the_latest_matches(tmp_path):
     assert "+0.61 ± 0.12" in docs["league/standings"]
     assert "`pounce replay eval:t:r7:a:b`" in docs["league/matches"]  # a recorded match says how to replay it
     assert "pounce replay train:t:9" not in docs["league/matches"] and "| train:t:9 |" in docs["league/matches"]
+
+
+def test_the_dashboard_finds_a_new_recording_through_its_result(match, monkeypatch):
+    """The newest recorded result not shown yet is drawn, found by its `recording` field."""
+    from services.dashboard import app
+    from services.dashboard.config import load_dashboard_file
+
+    drawn = []
+    monkeypatch.setattr(app, "log_match", lambda rec, m, dt: drawn.append(m["metadata"]["result_id"]))
+    monkeypatch.setattr(app, "log_terrain", lambda rec, layout: None)
+    dash = app.Dashboard(load_dashboard_file(None, {"run.name": "t"}))
+    path = str(match[3])
+    results = [{"result_id": "eval:t:r9", "recording": "/nowhere/gone.mcap"},  # newest, file missing
+               {"result_id": "eval:t:r8", "recording": path},
+               {"result_id": "train:t:1", "recording": None}]
+    dash.log_new_recordings(None, results, 0.02)
+    assert drawn == ["eval:t:r0:a:b"]  # the fixture's match, through the second result's path
+    dash.log_new_recordings(None, results, 0.02)
+    assert len(drawn) == 1  # shown once

@@ -20,7 +20,15 @@ import tempfile
 import tomllib
 import typing
 
-from services.common.config import ConfigError, DashboardConfig, RunSection, from_mapping, load_toml
+from services.common.config import (
+    HUB_ENDPOINT,
+    ConfigError,
+    DashboardConfig,
+    RunSection,
+    ZenohConfig,
+    from_mapping,
+    load_toml,
+)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PROFILES = ROOT / "deploy" / "profiles"
@@ -149,11 +157,34 @@ class DeployConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class HubEndpoint:
+    """The one key of [league_db] the supervisor reads (the service's own class imports Zenoh)."""
+
+    endpoint: str = HUB_ENDPOINT
+
+
+@dataclasses.dataclass(frozen=True)
+class PoolDevices:
+    """The one key of [actor_pool] the supervisor reads: the workers' cards."""
+
+    devices: tuple[str, ...] = ()
+
+
+# What the supervisor reads of another owner's section: only these keys, with the same loader
+# (types coerced and checked); `check` validates the whole section with its owner's class.
+_VIEWS = {"league_db": HubEndpoint, "actor_pool": PoolDevices}
+
+
+@dataclasses.dataclass(frozen=True)
 class DeploySections:
     run: RunSection = RunSection()
     deploy: DeployConfig = DeployConfig()
     dashboard: DashboardConfig = DashboardConfig()
     """Read for its ports: the supervisor prints the viewer's URL once the dashboard listens."""
+    zenoh: ZenohConfig = ZenohConfig()
+    """The endpoints `deploy/status` and the supervisor's status line dial."""
+    league_db: HubEndpoint = HubEndpoint()
+    actor_pool: PoolDevices = PoolDevices()
     host: str = ""
 
 
@@ -230,7 +261,11 @@ def dump_toml(mapping: dict) -> str:
 
 
 def load_deploy(mapping: dict, run: str | None = None, host: str | None = None) -> DeploySections:
-    sections = {k: mapping[k] for k in ("run", "deploy", "dashboard") if k in mapping}
+    sections = {k: mapping[k] for k in ("run", "deploy", "dashboard", "zenoh") if k in mapping}
+    for name, view in _VIEWS.items():
+        if isinstance(mapping.get(name), dict):
+            keys = {f.name for f in dataclasses.fields(view)}
+            sections[name] = {k: v for k, v in mapping[name].items() if k in keys}
     if run:
         sections["run"] = {**sections.get("run", {}), "name": run}
     out = from_mapping(DeploySections, sections)

@@ -37,7 +37,7 @@ from typing import Any
 
 from deploy.mps import MpsDaemon, MpsError, control_binary
 from deploy.profile import ROOT, START_ORDER, DeploySections, dump_toml, load_deploy, read_profile, resolve, run_dir
-from services.common.config import HUB_ENDPOINT, ConfigError
+from services.common.config import ConfigError
 from services.common.files import write_atomic
 from services.common.progress import milestones
 
@@ -80,12 +80,16 @@ class Supervisor:
         self.services = sorted(services, key=START_ORDER.__getitem__)
         self.managed = {name: Managed(name) for name in self.services}
         self.dashboard_url = sections.dashboard.viewer_url if "dashboard" in self.services else None
-        self.tails = {name: LogTail(self.logs / f"{name}.log") for name in self.services}
+        self.tails = {name: LogTail(self.log_path(name)) for name in self.services}
         self._dashboard_shown_pid = None  # the dashboard process whose URL was last announced
         self.stopping = False
         self.started = time.time()
         self.endpoints = self._endpoints()  # read once: the profile does not change under a running supervisor
         self.mps = MpsDaemon(self.dir / "mps") if self.cfg.mps else None
+
+    def log_path(self, name: str) -> pathlib.Path:
+        """A service's log (rotated copies beside it: <name>.log.1, .2, ...)."""
+        return self.logs / f"{name}.log"
 
     # --- processes ---
 
@@ -106,7 +110,7 @@ class Supervisor:
         return env
 
     def start(self, m: Managed):
-        log = open(self.logs / f"{m.name}.log", "ab")
+        log = open(self.log_path(m.name), "ab")
         log.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} start #{m.restarts + 1} of {m.name}\n".encode())
         log.flush()
         m.proc = subprocess.Popen(service_command(m.name, self.profile, self.run), cwd=ROOT, env=self.env_for(m.name),
@@ -141,20 +145,14 @@ class Supervisor:
             "mps": {"pipe_directory": str(self.mps.pipe_directory), "root": str(self.mps.root)} if self.mps else None,
             "services": {
                 m.name: {"pid": m.proc.pid if m.proc else None, "state": m.state, "restarts": m.restarts,
-                         "started": m.started, "last_exit": m.last_exit, "log": str(self.logs / f"{m.name}.log")}
+                         "started": m.started, "last_exit": m.last_exit, "log": str(self.log_path(m.name))}
                 for m in self.managed.values()
             },
         }
         write_atomic(self.dir / "run.json", json.dumps(body, indent=1).encode())
 
     def _endpoints(self) -> dict[str, Any]:
-        import tomllib
-
-        raw = tomllib.loads(self.profile.read_text())
-        # Raw TOML: the supervisor must not import Zenoh (it forks its children), and the typed
-        # sections live beside the Zenoh session code. `deploy.profile check` validated them.
-        return {"league_db": raw.get("league_db", {}).get("endpoint", HUB_ENDPOINT),
-                "zenoh_connect": raw.get("zenoh", {}).get("connect", [HUB_ENDPOINT])}
+        return {"league_db": self.sections.league_db.endpoint, "zenoh_connect": list(self.sections.zenoh.connect)}
 
     def say(self, text: str):
         print(f"{time.strftime('%H:%M:%S')} pounce[{self.run}] {text}", flush=True)
@@ -203,7 +201,7 @@ class Supervisor:
             if now >= next_rotation:
                 next_rotation = now + 10.0
                 for m in self.managed.values():
-                    rotate_log(self.logs / f"{m.name}.log", self.cfg.log_max_mb, self.cfg.log_backups)
+                    rotate_log(self.log_path(m.name), self.cfg.log_max_mb, self.cfg.log_backups)
             if now - last_summary >= self.cfg.status_every_s:
                 last_summary = now
                 self.say("  ".join(f"{m.name}:{m.state}({m.restarts})" for m in self.managed.values()))
@@ -350,17 +348,15 @@ def visible_cards() -> int | None:
     return sum(line.startswith("GPU ") for line in done.stdout.splitlines()) if done.returncode == 0 else None
 
 
-def check_devices(profile: pathlib.Path, sections: DeploySections, cards: int | None = -1) -> str | None:
+def check_devices(sections: DeploySections, cards: int | None = -1) -> str | None:
     """The profile's card placement against the cards this host has: a message when it cannot work."""
     import dataclasses as dc
-    import tomllib
 
     cfg = sections.deploy
     if cfg.mps and control_binary() is None:
         return "deploy.mps is on but nvidia-cuda-mps-control is not on PATH (the NVIDIA driver's tools)"
     wanted = {f"deploy.devices.{f.name}": getattr(cfg.devices, f.name) for f in dc.fields(cfg.devices)}
-    pool = tomllib.loads(profile.read_text()).get("actor_pool", {}).get("devices", [])
-    wanted.update({f"actor_pool.devices[{i}]": d for i, d in enumerate(pool)})
+    wanted.update({f"actor_pool.devices[{i}]": d for i, d in enumerate(sections.actor_pool.devices)})
     wanted = {k: v for k, v in wanted.items() if v}
     if cfg.platform != "gpu":
         return f"{next(iter(wanted))} names a card but deploy.platform is cpu" if wanted else None
@@ -381,7 +377,7 @@ def up(args) -> int:
     if check.returncode != 0:
         print(check.stderr.strip() or check.stdout.strip(), file=sys.stderr)
         return 2
-    problem = check_devices(profile, sections)
+    problem = check_devices(sections)
     if problem:
         print(f"profile error: {problem}", file=sys.stderr)
         return 2

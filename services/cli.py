@@ -177,7 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pounce", description="predator-prey self-play for two Go2s")
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_sim, _add_training, _add_services, _add_viewing, _add_deploy, _add_league):
+        add(sub)
+    return parser
 
+
+def _add_sim(sub) -> None:
     sim = sub.add_parser("sim", help="the game itself: model facts, quick rollouts")
     sim_sub = sim.add_subparsers(dest="sim_command", required=True)
     for name, fn, doc in (
@@ -195,6 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--steps", type=int, default=200)
             p.add_argument("--seed", type=int, default=0)
             p.add_argument("--action-std", type=float, default=0.5)
+
+
+def _add_training(sub) -> None:
+    """train-fused, and export of what it (or a learner) wrote."""
     fused = sub.add_parser("train-fused", help="fused single-process self-play PPO (both roles)")
     _config_args(fused)
     fused.add_argument("--num-envs", type=int)
@@ -215,6 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--config", help="take [env] from this profile instead of the checkpoint's metadata")
     exp.set_defaults(handler=_export)
 
+
+def _add_services(sub) -> None:
+    """`pounce service NAME`: one process of the league (deploy/up starts them)."""
     service = sub.add_parser("service", help="run one service process")
     service_sub = service.add_subparsers(dest="service_command", required=True)
     ldb = service_sub.add_parser("league-db", help="the league store and Zenoh hub (router)")
@@ -248,6 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluator.add_argument("--rounds", type=int, help="stop after this many rounds (default: run until stopped)")
     evaluator.set_defaults(handler=_service_evaluator)
 
+
+def _add_viewing(sub) -> None:
     dash = sub.add_parser("dashboard", help="the Rerun dashboard (server + web viewer on 127.0.0.1)")
     _config_args(dash, DEFAULT_PROFILE)
     dash.add_argument("--run")
@@ -261,11 +275,15 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--run")
     rep.set_defaults(handler=_replay)
 
+
+def _add_deploy(sub) -> None:
     for name, doc in (("up", "start a whole run from a profile (deploy/up)"),
                       ("status", "a run's services and health; exits 0 only when healthy (deploy/status)"),
                       ("down", "stop a run (deploy/down)")):
         sub.add_parser(name, help=doc, add_help=False)  # `main` hands these to deploy.supervisor as they are
 
+
+def _add_league(sub) -> None:
     league = sub.add_parser("league", help="league standings, matrix, checkpoints, matches")
     league_sub = league.add_subparsers(dest="league_command", required=True)
     for name, doc in (
@@ -285,7 +303,6 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "matches":
             p.add_argument("--limit", type=int, default=50)
         p.set_defaults(handler=_league)
-    return parser
 
 
 def _exit_with_parent():

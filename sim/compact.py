@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sim import observations
+from sim.env import ROLE_ONE_HOT
 from sim.observations import PROPRIO_WIDTH
 from sim.rollout import RoleTrajectory
 
@@ -77,6 +78,14 @@ class Layout:
         assert len(self.proprio_index) == PROPRIO_WIDTH
         self.role_one_hot = jnp.asarray(role_one_hot, jnp.float32)
         self.num_features = len(self.feature_index)
+        self.actor_width = observations.width(self.actor_slots)
+        self.critic_width = observations.width(self.critic_slots)
+
+    @classmethod
+    def of(cls, config, role: str) -> "Layout":
+        """The layout of `role`'s trajectories in the game `config` (sim.env.EnvConfig): the one
+        builder the actor and the learner share, so the two sides agree by construction."""
+        return cls(config.observation, config.obs, ROLE_ONE_HOT[role])
 
     # --- actor side ---
 
@@ -123,6 +132,13 @@ def compact_vision(env_actor_width: int, traj: RoleTrajectory, vision: dict) -> 
         target=vision["target"].astype(jnp.float16),
         memory0=vision["memory0"].astype(jnp.float16),
     )
+
+
+def estimator_inputs(v: VisionCompact) -> dict:
+    """What travelled -> the rollout's per-role vision dict (float32; lidar stays range codes):
+    the estimator's training inputs on the learner, as the fused trainer has them."""
+    return {"lidar": v.lidar, "visible": v.visible.astype(jnp.float32),
+            "target": v.target.astype(jnp.float32), "memory0": v.memory0.astype(jnp.float32)}
 
 
 def vision_to_arrays(v: VisionCompact) -> dict[str, np.ndarray]:

@@ -24,10 +24,8 @@ matchmaking replies are rejected and counted; the pool restarts a worker that di
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import dataclasses
-import hashlib
 import json
 import logging
 import os
@@ -111,9 +109,9 @@ class Worker:
     def __init__(self, file: ActorPoolFile, index: int, stop):
         import jax
 
+        from services.common.checkpoint import PolicyCache
         from services.common.plumbing import Rejections
         from sim import compact
-        from sim.env import ROLE_ONE_HOT
         from sim.networks import networks_for, policy_params
         from sim.curriculum import Curriculum
         from sim.rollout import make_rollout, rollout_stats
@@ -127,7 +125,7 @@ class Worker:
         self.sim_version = self.env.config.sim_version  # names this game's settings in every result
         self.networks = networks_for(self.env)  # with the estimator for vision variants
         self.template = policy_params(self.networks.init(jax.random.PRNGKey(0)))
-        self.layouts = {r: compact.Layout(self.env.config.observation, file.env.obs, ROLE_ONE_HOT[r]) for r in ROLES}
+        self.layouts = {r: compact.Layout.of(self.env.config, r) for r in ROLES}
         rollout = make_rollout(self.env, self.networks, self.cfg.horizon)
 
         def act_and_compact(params_by_role, env_state, key):
@@ -163,8 +161,8 @@ class Worker:
         self.sequence = 0
         self.counters = {"rollouts": 0, "agent_steps": 0, "bytes_sent": 0, "results_reported": 0,
                          "results_pending": 0, "assignments_same_era": 0, "assignments_league": 0,
-                         "match_fallbacks": 0, "opponents_fetched": 0}
-        self.opponents: collections.OrderedDict[str, Any] = collections.OrderedDict()  # sha256 -> params
+                         "match_fallbacks": 0}
+        self.opponents = PolicyCache(self.template, self.cfg.opponent_cache)
         self.assignments = 0
         self.match_backoff_until = 0.0
 
@@ -231,53 +229,34 @@ class Worker:
             return SAME_ERA
         other = "prey" if role == "predator" else "predator"
         try:
-            params = self.opponent_params(league, reply["opponent"], reply["sha256"])
+            params = self.opponents.get(league, reply["opponent"], reply["sha256"])
         except Exception as err:  # unreachable league_db, corrupt or foreign blob: play same-era instead
             self.rejected("opponent_params", f"{reply['opponent']}: {err}")
             return SAME_ERA
         return Assignment(learning=(role,), frozen_role=other, frozen_id=reply["opponent"], frozen_params=params,
                           kind=reply["kind"])
 
-    def opponent_params(self, league, checkpoint_id: str, sha256: str):
-        from services.common.checkpoint import policy_params_from_blob
-
-        if sha256 in self.opponents:
-            self.opponents.move_to_end(sha256)
-            return self.opponents[sha256]
-        blob = league.fetch_blob(checkpoint_id)
-        if hashlib.sha256(blob).hexdigest() != sha256:
-            raise ValueError("blob sha256 differs from the one matchmaking named")
-        params = policy_params_from_blob(self.template, blob)
-        self.counters["opponents_fetched"] += 1
-        self.opponents[sha256] = params
-        while len(self.opponents) > self.cfg.opponent_cache:
-            self.opponents.popitem(last=False)
-        return params
+    def status(self) -> dict:
+        return {"service": "actor", "counters": {**self.counters, "opponents_fetched": self.opponents.fetched},
+                "rejected": self.rejected.snapshot(), "curriculum": self.curriculum.state_dict()}
 
     def serve(self):
-        from services.common import keys, wire
-        from services.common.league_client import LeagueClient, LeagueError, LeagueUnavailable
+        from services.common import keys
+        from services.common.league_client import LeagueClient
         from services.common.plumbing import bulk_publisher, declare_status
         from services.common.zenoh_session import open_session
 
-        jax = self.jax
         with open_session(self.file.zenoh) as session:
             sub = session.declare_subscriber(f"{keys.run_prefix(self.run)}/params/*", self.on_params)
             publishers = {r: bulk_publisher(session, keys.traj(self.run, r, self.actor_id)) for r in self.ROLES}
             league = LeagueClient(session, self.run, timeout_s=10.0)
-            status = declare_status(session, keys.status(self.run, "actor", self.actor_id),
-                                    lambda: {"service": "actor", "counters": dict(self.counters),
-                                             "rejected": self.rejected.snapshot(),
-                                             "curriculum": self.curriculum.state_dict()})
+            status = declare_status(session, keys.status(self.run, "actor", self.actor_id), self.status)
             token = session.liveliness().declare_token(keys.alive(self.run, "actor", self.actor_id))
             try:
                 progress(log, "actor %s waiting for both learners' first params", self.actor_id)
                 if not self.wait_for_params(session):
                     return
                 progress(log, "actor %s has params; compiling its rollout (the first one takes a while)", self.actor_id)
-                key = jax.random.PRNGKey(self.cfg.seed * 1000 + self.index)
-                key, reset_key = jax.random.split(key)
-                env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
                 # Copying a rollout off the card, encoding and publishing it (~60 MB for both
                 # roles at 4096 envs x 32 steps) runs on a thread of its own while the next
                 # rollout runs on the card. Its queue holds one rollout: a sender slower than the
@@ -286,48 +265,8 @@ class Worker:
                 sender = threading.Thread(target=self._send_loop, args=(outbox, publishers, league),
                                           name="sender", daemon=True)
                 sender.start()
-                self.counters["send_wait_s"] = 0.0
-                assignment, rollouts_left = SAME_ERA, 0
-                first_rollout = True
                 try:
-                    while not self.stop.is_set():
-                        if rollouts_left == 0:
-                            new = self.next_assignment(session, league)
-                            if new.frozen_id != assignment.frozen_id:
-                                # a new opponent: fresh episodes, so each reported one had a single opponent
-                                key, reset_key = jax.random.split(key)
-                                env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
-                            assignment, rollouts_left = new, self.cfg.assignment_rollouts
-                            self.counters["assignments_league" if new.frozen_id else "assignments_same_era"] += 1
-                        rollouts_left -= 1
-                        self.pace.wait(assignment.learning, self.stop)
-                        with self.lock:
-                            snapshot = dict(self.latest)
-                        if assignment.frozen_id:  # the league opponent acts with its frozen params
-                            snapshot[assignment.frozen_role] = (-1, assignment.frozen_id, assignment.frozen_params)
-                        params = {r: snapshot[r][2] for r in self.ROLES}
-                        key, k = jax.random.split(key)
-                        env_state, out, counts, stats = self.step(params, env_state, k)
-                        self.sequence += 1
-                        if first_rollout:
-                            jax.block_until_ready(counts)
-                            progress(log, "actor %s: first rollout done; trajectories flowing", self.actor_id)
-                            first_rollout = False
-                        stats = {name: float(v) for name, v in jax.device_get(stats).items()}  # the rollout's end
-                        if self.curriculum.observe(stats):
-                            env_state = self.env.set_level_cap(env_state, self.curriculum.level)
-                            write_atomic(self.curriculum_path, json.dumps(self.curriculum.state_dict()).encode())
-                            log.info("terrain curriculum promoted to level %d", self.curriculum.level)
-                        level_share = [stats[f"terrain/level_share/{i}"] for i in range(self.env.terrain.num_levels)]
-                        for role in assignment.learning:  # counted now: the sender publishes it next
-                            self.pace.sent(role, snapshot[role][0])
-                        rollout = Rollout(out, counts, snapshot, assignment, self.curriculum.level, level_share,
-                                          self.sequence, stats)
-                        waited = time.monotonic()
-                        while not self._hand_off(outbox, rollout, sender) and not self.stop.is_set():
-                            pass
-                        waited = time.monotonic() - waited
-                        self.counters["send_wait_s"] = round(self.counters["send_wait_s"] + waited, 3)
+                    self._rollout_loop(session, league, outbox, sender)
                 finally:
                     # What is queued is still published, then the sender ends; the pool kills a
                     # worker 30 s after asking it to stop.
@@ -340,6 +279,56 @@ class Worker:
             finally:
                 for entity in (token, status, sub, *publishers.values()):
                     entity.undeclare()
+
+    def _rollout_loop(self, session, league, outbox: queue.Queue, sender: threading.Thread):
+        """Assignment -> rollout (`step`) -> curriculum -> hand-off to the sender, until stop.
+        A new opponent resets the envs, so each reported episode had one opponent."""
+        jax = self.jax
+        key = jax.random.PRNGKey(self.cfg.seed * 1000 + self.index)
+        key, reset_key = jax.random.split(key)
+        env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
+        self.counters["send_wait_s"] = 0.0
+        assignment, rollouts_left = SAME_ERA, 0
+        while not self.stop.is_set():
+            if rollouts_left == 0:
+                new = self.next_assignment(session, league)
+                if new.frozen_id != assignment.frozen_id:
+                    key, reset_key = jax.random.split(key)
+                    env_state = self.env.reset(reset_key, level_cap=self.curriculum.level)
+                assignment, rollouts_left = new, self.cfg.assignment_rollouts
+                self.counters["assignments_league" if new.frozen_id else "assignments_same_era"] += 1
+            rollouts_left -= 1
+            self.pace.wait(assignment.learning, self.stop)
+            with self.lock:
+                snapshot = dict(self.latest)
+            if assignment.frozen_id:  # the league opponent acts with its frozen params
+                snapshot[assignment.frozen_role] = (-1, assignment.frozen_id, assignment.frozen_params)
+            key, k = jax.random.split(key)
+            env_state, rollout = self._play(env_state, snapshot, assignment, k)
+            for role in assignment.learning:  # counted now: the sender publishes it next
+                self.pace.sent(role, snapshot[role][0])
+            waited = time.monotonic()
+            while not self._hand_off(outbox, rollout, sender) and not self.stop.is_set():
+                pass
+            self.counters["send_wait_s"] = round(self.counters["send_wait_s"] + time.monotonic() - waited, 3)
+
+    def _play(self, env_state, snapshot: dict, assignment: Assignment, key) -> tuple[Any, Rollout]:
+        """One rollout with the snapshot's params; the curriculum sees its statistics (and a
+        promotion raises the envs' level cap, persisted at once)."""
+        jax = self.jax
+        env_state, out, counts, stats = self.step({r: snapshot[r][2] for r in self.ROLES}, env_state, key)
+        self.sequence += 1
+        if self.sequence == 1:
+            jax.block_until_ready(counts)
+            progress(log, "actor %s: first rollout done; trajectories flowing", self.actor_id)
+        stats = {name: float(v) for name, v in jax.device_get(stats).items()}  # the rollout's end
+        if self.curriculum.observe(stats):
+            env_state = self.env.set_level_cap(env_state, self.curriculum.level)
+            write_atomic(self.curriculum_path, json.dumps(self.curriculum.state_dict()).encode())
+            log.info("terrain curriculum promoted to level %d", self.curriculum.level)
+        level_share = [stats[f"terrain/level_share/{i}"] for i in range(self.env.terrain.num_levels)]
+        return env_state, Rollout(out, counts, snapshot, assignment, self.curriculum.level, level_share,
+                                  self.sequence, stats)
 
     @staticmethod
     def _hand_off(outbox: queue.Queue, rollout, sender: threading.Thread) -> bool:

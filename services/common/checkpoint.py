@@ -11,6 +11,7 @@ bytes do not match, or whose structure does not fit the expected state, with a c
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import os
@@ -92,6 +93,33 @@ def policy_params_from_blob(template: Any, data: bytes) -> Any:
     except (KeyError, TypeError) as err:
         raise CheckpointError(f"checkpoint holds no policy params: {err}") from err
     return _shaped_like(template, wanted, "the policy params template")
+
+
+class PolicyCache:
+    """League checkpoints' policy params, fetched from league_db once each and kept by blob
+    sha256 (least recently used out first): the actor pool's opponents and the evaluator's
+    matrix share it. A blob whose sha256 differs from the one the league named is refused."""
+
+    def __init__(self, template: Any, size: int):
+        self.template, self.size = template, size
+        self.items: collections.OrderedDict[str, Any] = collections.OrderedDict()
+        self.fetched = 0
+
+    def get(self, league, checkpoint_id: str, sha256: str) -> Any:
+        """-> the params of `checkpoint_id`; raises CheckpointError on a corrupt or foreign
+        blob, and what `league.fetch_blob` raises when league_db cannot give it."""
+        if sha256 in self.items:
+            self.items.move_to_end(sha256)
+            return self.items[sha256]
+        blob = league.fetch_blob(checkpoint_id)
+        if hashlib.sha256(blob).hexdigest() != sha256:
+            raise CheckpointError(f"{checkpoint_id}: blob sha256 differs from the league's {sha256[:16]}...")
+        params = policy_params_from_blob(self.template, blob)
+        self.fetched += 1
+        self.items[sha256] = params
+        while len(self.items) > self.size:
+            self.items.popitem(last=False)
+        return params
 
 
 def save(path: str | os.PathLike, state: Any, metadata: dict[str, Any]) -> str:

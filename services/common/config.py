@@ -168,6 +168,46 @@ class RunSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class ZenohConfig:
+    """[zenoh] in a profile: how a process joins the data bus (services/common/zenoh_session.py
+    builds the session; this class stays Zenoh-free so the supervisor can read it)."""
+
+    mode: str = "peer"
+    """peer | router | client."""
+    connect: tuple[str, ...] = (HUB_ENDPOINT,)
+    """Endpoints dialled at start (the hub router on one machine)."""
+    listen: tuple[str, ...] = ()
+    """Endpoints this session listens on (the router: the hub endpoint)."""
+    tls_root_ca: str = ""
+    """CA certificate (PEM) that signs every member's certificate; enables mutual TLS."""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+    """This process's certificate and key (PEM), used both to listen and to connect."""
+    acl_common_names: tuple[str, ...] = ()
+    """Routers only: certificate common names allowed under pounce/** (empty: no access control)."""
+
+    def __post_init__(self):
+        if self.mode not in ("peer", "router", "client"):
+            raise ValueError(f"zenoh.mode must be peer, router or client, got {self.mode!r}")
+        tls = (self.tls_root_ca, self.tls_certificate, self.tls_private_key)
+        if any(tls) and not all(tls):
+            raise ValueError("zenoh: tls_root_ca, tls_certificate and tls_private_key go together")
+        if self.acl_common_names and not self.tls_root_ca:
+            raise ValueError("zenoh.acl_common_names needs TLS (names come from the certificates)")
+
+    @property
+    def tls(self) -> bool:
+        return bool(self.tls_root_ca)
+
+    def as_router(self, listen: tuple[str, ...], connect: tuple[str, ...]) -> ZenohConfig:
+        """This config's credentials on a router listening on `listen`, dialling `connect`."""
+        return dataclasses.replace(self, mode="router", listen=tuple(listen), connect=tuple(connect))
+
+    def as_client(self, connect: tuple[str, ...]) -> ZenohConfig:
+        return dataclasses.replace(self, mode="client", listen=(), connect=tuple(connect))
+
+
+@dataclasses.dataclass(frozen=True)
 class DashboardConfig:
     """[dashboard] in a profile: the Rerun dashboard's ports and folders."""
 

@@ -83,9 +83,6 @@ class LeagueClient:
     def checkpoints(self, role: str | None = None) -> list[dict[str, Any]]:
         return self.call("checkpoints", {"role": role} if role else {})
 
-    def checkpoint(self, checkpoint_id: str) -> dict[str, Any]:
-        return self.call("checkpoints", {"id": checkpoint_id})[0]
-
     def fetch_blob(self, checkpoint_id: str) -> bytes:
         """The checkpoint's bytes, fetched in chunks and verified against its sha256."""
         parts, offset, size, sha = [], 0, None, None

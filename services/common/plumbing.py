@@ -3,7 +3,6 @@ publishers, rejection counters and the status queryable."""
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
@@ -11,10 +10,11 @@ from typing import Any, Callable
 
 import zenoh
 
+from services.common import codec
+
 log = logging.getLogger("pounce")
 
-BULK_PRIORITY = zenoh.Priority.DATA_LOW  # trajectories and params: their own priority...
-CONTROL_PRIORITY = zenoh.Priority.INTERACTIVE_HIGH  # ...below control messages
+BULK_PRIORITY = zenoh.Priority.DATA_LOW  # trajectories and params: below control messages
 
 
 class Rejections:
@@ -84,13 +84,14 @@ def bulk_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
 
 
 def declare_status(session: zenoh.Session, key: str, status: Callable[[], dict[str, Any]]) -> zenoh.Queryable:
-    """A queryable answering this process's counters as JSON."""
+    """A queryable answering this process's counters, in the versioned control codec like every
+    other control message (`codec.ok(status)`)."""
 
     def on_query(query: zenoh.Query):
         try:
             # Reply on our own key: replies to a wildcard query that share a key are consolidated
             # into one, so every process must answer under its own name.
-            query.reply(key, json.dumps(status()).encode())
+            query.reply(key, codec.ok(status()))
         except Exception as err:  # a status query must never take the process down
             log.warning("status query failed: %s", err)
 
@@ -98,4 +99,18 @@ def declare_status(session: zenoh.Session, key: str, status: Callable[[], dict[s
 
 
 def query_status(session: zenoh.Session, key: str, timeout_s: float = 5.0) -> list[dict[str, Any]]:
-    return [json.loads(r.ok.payload.to_bytes()) for r in session.get(key, timeout=timeout_s) if r.ok is not None]
+    """Every status that answers `key` (a wildcard: one per process). A reply that is not a
+    versioned status map is logged and left out: one bad process never hides the others."""
+    out = []
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            result = codec.decode(reply.ok.payload.to_bytes(), max_bytes=1 << 22).get("result")
+            if not isinstance(result, dict):
+                raise codec.BadMessage("bad_status", f"status is {type(result).__name__}, not a map")
+        except codec.BadMessage as err:
+            log.warning("status reply on %s left out: %s", reply.ok.key_expr, err)
+            continue
+        out.append(result)
+    return out

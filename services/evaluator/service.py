@@ -105,27 +105,6 @@ def load_evaluator_file(path, overrides=None) -> EvaluatorFile:
     return load_sections(EvaluatorFile, path, overrides)
 
 
-class ParamsCache:
-    """Policy params of league checkpoints, fetched once each and kept by blob sha256 (LRU)."""
-
-    def __init__(self, league, template, size: int):
-        self.league, self.template, self.size = league, template, size
-        self.items: collections.OrderedDict[str, Any] = collections.OrderedDict()
-
-    def get(self, checkpoint: dict[str, Any]):
-        from services.common.checkpoint import policy_params_from_blob
-
-        sha = checkpoint["blob_sha256"]
-        if sha in self.items:
-            self.items.move_to_end(sha)
-            return self.items[sha]
-        params = policy_params_from_blob(self.template, self.league.fetch_blob(checkpoint["id"]))
-        self.items[sha] = params
-        while len(self.items) > self.size:
-            self.items.popitem(last=False)
-        return params
-
-
 class Evaluator:
     def __init__(self, file: EvaluatorFile):
         import jax
@@ -147,7 +126,7 @@ class Evaluator:
         self.recordings = pathlib.Path(self.cfg.recordings_dir.format(run=self.run))
         self.runner = None
         self.compile_s = None
-        self.cache: ParamsCache | None = None
+        self.cache = None  # a checkpoint.PolicyCache, once connected
         self.state_path = pathlib.Path(self.cfg.state_dir.format(run=self.run)) / "state.json"
         self.round, self.elo = self._load_state()
         self.stop = threading.Event()
@@ -189,7 +168,9 @@ class Evaluator:
 
     def connect(self, league):
         """Attaches the league_db client the rounds read and write through."""
-        self.cache = ParamsCache(league, self.template, self.cfg.params_cache)
+        from services.common.checkpoint import PolicyCache
+
+        self.cache = PolicyCache(self.template, self.cfg.params_cache)
 
     # --- one round ---
 
@@ -211,7 +192,7 @@ class Evaluator:
         cells = choose_cells(episodes, self.groups, self.cfg.episodes_per_cell, self.cfg.spread, bt,
                              self.cfg.cell_choice)
         try:
-            params = self._stack_params(cells, by_role)
+            params = self._stack_params(league, cells, by_role)
         except _BadCheckpoint as err:
             log.error("skipping checkpoint %s: %s", err.checkpoint_id, err)
             self.bad_checkpoints.add(err.checkpoint_id)
@@ -288,7 +269,7 @@ class Evaluator:
                                      self.cfg.tensorboard_dir.format(run=self.run) if self.cfg.tensorboard_dir else None)
         self.curves.write(row, step=self.round)
 
-    def _stack_params(self, cells, by_role):
+    def _stack_params(self, league, cells, by_role):
         """Params with a leading [groups] axis; unused groups repeat the first cell."""
         from services.common.checkpoint import CheckpointError
         from services.common.league_client import LeagueError
@@ -300,7 +281,7 @@ class Evaluator:
             for cell in padded:
                 ckpt = by_role[role][cell[column]]
                 try:
-                    leaves.append(self.cache.get(ckpt))
+                    leaves.append(self.cache.get(league, ckpt["id"], ckpt["blob_sha256"]))
                 except (CheckpointError, LeagueError) as err:
                     raise _BadCheckpoint(ckpt["id"], str(err)) from err
             per_role[role] = self.jax.tree_util.tree_map(lambda *x: np.stack(x), *leaves)

@@ -38,13 +38,7 @@ def _via_file(cfg, run: str, op: str, body: dict[str, Any]):
 
     store = LeagueStore(cfg.league_db.db_url, cfg.league_db.blob_dir, read_only=True)
     try:
-        if op == "standings":
-            return store.standings(run, body.get("role"), body.get("source"))
-        if op == "matrix":
-            return store.matrix(run, body.get("source"))
-        if op == "checkpoints":
-            return store.list_checkpoints(run, body.get("role"))
-        return store.matches(run, body.get("limit", 50), body.get("source"))
+        return store.apply(op, run, body)
     finally:
         store.close()
 

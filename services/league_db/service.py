@@ -142,7 +142,7 @@ class LeagueDbService:
 
     def _run_op(self, store: LeagueStore, op: str, run: str, body: dict[str, Any]) -> tuple[bool, bytes]:
         try:
-            result = self._dispatch(store, op, run, body)
+            result = store.apply(op, run, body, self.cfg.blob_chunk_bytes)
         except RequestError as err:
             self.rejected("bad_request", str(err))
             return False, codec.error(str(err), "bad_request")
@@ -151,27 +151,6 @@ class LeagueDbService:
             return False, codec.error(f"{op} failed: {err}", "internal")
         self.handled[op] = self.handled.get(op, 0) + 1  # only the worker thread writes it
         return True, codec.ok(result)
-
-    def _dispatch(self, store: LeagueStore, op: str, run: str, body: dict[str, Any]):
-        if op == "register_checkpoint":
-            return store.register_checkpoint(run, body)
-        if op == "results":
-            return store.report_results(run, body)
-        if op == "ratings":
-            return store.write_ratings(run, body)
-        if op == "checkpoints":
-            if "id" in body:
-                return [store.checkpoint(body["id"])]
-            return store.list_checkpoints(run, body.get("role"))
-        if op == "blob":
-            return store.blob_chunk(body, self.cfg.blob_chunk_bytes)
-        if op == "standings":
-            return store.standings(run, body.get("role"), body.get("source"))
-        if op == "matrix":
-            return store.matrix(run, body.get("source"))
-        if op == "matches":
-            return store.matches(run, body.get("limit", 50), body.get("source"))
-        raise RequestError(f"unknown operation {op!r}")
 
     # --- lifecycle ---
 

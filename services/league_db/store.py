@@ -248,6 +248,30 @@ class LeagueStore:
 
     # --- reads ---
 
+    def apply(self, op: str, run: str, body: dict[str, Any], blob_chunk_bytes: int = 4 * 1024 * 1024):
+        """One league operation (services/common/keys.LEAGUE_OPS) -> its result: the one
+        dispatch that the service and the CLI's read-only file fallback share. Raises
+        RequestError on an unknown op or a bad body."""
+        if op == "register_checkpoint":
+            return self.register_checkpoint(run, body)
+        if op == "results":
+            return self.report_results(run, body)
+        if op == "ratings":
+            return self.write_ratings(run, body)
+        if op == "checkpoints":
+            if "id" in body:
+                return [self.checkpoint(_need(body, "id", str))]
+            return self.list_checkpoints(run, body.get("role"))
+        if op == "blob":
+            return self.blob_chunk(body, blob_chunk_bytes)
+        if op == "standings":
+            return self.standings(run, body.get("role"), body.get("source"))
+        if op == "matrix":
+            return self.matrix(run, body.get("source"))
+        if op == "matches":
+            return self.matches(run, body.get("limit", 50), body.get("source"))
+        raise RequestError(f"unknown operation {op!r}")
+
     def _exists(self, ckpt_id: str) -> bool:
         return bool(self.db.query("SELECT 1 FROM checkpoints WHERE id = ?", (ckpt_id,)))
 
@@ -364,6 +388,3 @@ class LeagueStore:
         for r in rows:
             r["seeds"] = json.loads(r["seeds"])
         return rows
-
-    def result_ids(self, run: str) -> set[str]:
-        return {r[0] for r in self.db.query("SELECT result_id FROM results WHERE run = ?", (run,))}

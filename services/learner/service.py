@@ -23,8 +23,9 @@ import signal
 import threading
 import time
 
+from typing import Any, NamedTuple
+
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from services.common import checkpoint, keys, wire
@@ -36,7 +37,6 @@ from services.common.progress import progress
 from services.common.zenoh_session import ZenohConfig, open_session
 from services.learner import estimator_training, ppo
 from sim import compact, observations
-from sim.env import ROLE_ONE_HOT
 from sim.networks import PolicyNetworks, networks_for, policy_params
 from sim.stats import summarize, window_mean, window_sum
 
@@ -83,6 +83,25 @@ class Batch:
     placed: tuple  # (CompactTrajectory, VisionCompact | None) of device arrays
 
 
+class TrainState(NamedTuple):
+    """What `Learner.step` takes and returns: the PPO state (params, optimiser, update step), the
+    estimator's own optimiser state (vision; {} otherwise) and the PRNG key of the next update."""
+
+    ppo: ppo.LearnerState
+    estimator_opt: Any
+    key: jax.Array
+
+
+@dataclasses.dataclass
+class Served:
+    """What the serving loop keeps beside the TrainState: the published param version, the
+    latest registered checkpoint (the parent of the next) and the env-steps learned from."""
+
+    version: int
+    checkpoint_id: str
+    env_steps: int
+
+
 @dataclasses.dataclass(frozen=True)
 class LearnerFile:
     run: RunSection = RunSection()
@@ -110,22 +129,20 @@ class Learner:
             raise ValueError(f"--role must be predator or prey, got {role!r}")
         self.file, self.role, self.cfg = file, role, file.learner
         self.run = file.run.name
-        self.sim_version = file.env.env_config().sim_version  # (also validates [env])
-        ocfg = observations.ObservationConfig()
-        self.layout = compact.Layout(ocfg, file.env.obs, ROLE_ONE_HOT[role])
-        actor_width = observations.width(observations.variant_slots(ocfg, file.env.obs))
-        critic_width = observations.width(observations.critic_slots(ocfg))
+        game = file.env.env_config()  # (also validates [env])
+        self.sim_version = game.sim_version
+        self.layout = compact.Layout.of(game, role)
         if file.env.obs in observations.VISION_VARIANTS:
             # The estimator needs the env's LiDAR (ray directions, encoding): a one-env copy,
             # never stepped.
             self.networks = networks_for(file.env.make(1))
         else:
-            self.networks = PolicyNetworks(actor_width, critic_width, 12)
+            self.networks = PolicyNetworks(self.layout.actor_width, self.layout.critic_width, 12)
         self.vision = self.networks.vision
         self.checkpoint_dir = pathlib.Path(self.cfg.checkpoint_dir.format(run=self.run, role=role))
         self.rejected = Rejections(f"learner[{role}]")
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
-                         "checkpoints_registered": 0, "wait_s": 0.0}
+                         "checkpoints_registered": 0, "wait_s": 0.0, "inbox_dropped": 0}
         self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
         self.batch_lags: list[int] = []  # the lags of the batch the update loop took last
         self.metrics: dict[str, float] = {}  # the latest update's PPO metrics, for status and the curves
@@ -141,23 +158,26 @@ class Learner:
             self.data_parallel = DataParallel()
             self.counters["data_parallel_cards"] = self.data_parallel.size
             # Every output (state, optimiser state, metrics) comes back replicated on the mesh.
-            self._update = jax.jit(self._update_fn, out_shardings=self.data_parallel.replicated)
+            self.step = jax.jit(self._step, out_shardings=self.data_parallel.replicated)
         else:
-            self._update = jax.jit(self._update_fn)
+            self.step = jax.jit(self._step)
 
-    def _update_fn(self, state, estimator_opt, c: compact.CompactTrajectory, v, key):
-        """One PPO update, and for vision one estimator update on the same window."""
-        k_ppo, k_est = jax.random.split(key)
+    def _step(self, state: TrainState, batch: tuple) -> tuple[TrainState, dict]:
+        """One update on a joined batch (CompactTrajectory, VisionCompact | None): PPO, and for
+        vision one estimator update on the same window. Pure (jitted as `step`): the seam the
+        tests drive, with `serve` only the loop around it."""
+        c, v = batch
+        key, k = jax.random.split(state.key)
+        k_ppo, k_est = jax.random.split(k)
         traj, terminated, truncated = compact.rebuild(self.layout, c, v)
-        state, metrics = ppo.update(state, self.networks, traj, terminated, truncated, k_ppo, self.file.ppo)
-        if v is None:
-            return state, estimator_opt, metrics
-        vision = {"lidar": v.lidar, "visible": v.visible.astype(jnp.float32),
-                  "target": v.target.astype(jnp.float32), "memory0": v.memory0.astype(jnp.float32)}
-        batch = estimator_training.batch_of(self.networks, traj, vision, terminated, truncated)
-        state, estimator_opt, em = estimator_training.train_learner(
-            state, estimator_opt, batch, self.networks, self.file.estimator, k_est)
-        return state, estimator_opt, {**metrics, **em}
+        learner, metrics = ppo.update(state.ppo, self.networks, traj, terminated, truncated, k_ppo, self.file.ppo)
+        estimator_opt = state.estimator_opt
+        if v is not None:
+            vision = estimator_training.batch_of(self.networks, traj, compact.estimator_inputs(v), terminated, truncated)
+            learner, estimator_opt, em = estimator_training.train_learner(
+                learner, estimator_opt, vision, self.networks, self.file.estimator, k_est)
+            metrics = {**metrics, **em}
+        return TrainState(learner, estimator_opt, key), metrics
 
     # --- state ---
 
@@ -169,6 +189,24 @@ class Learner:
         state, metadata, _ = checkpoint.load(latest, template)
         log.info("resumed %s from %s (update %d)", self.role, latest, int(state.update_step))
         return state, metadata
+
+    def resume(self) -> tuple[TrainState, Served]:
+        """The latest local checkpoint (or fresh params) as a TrainState, and the next param
+        version: above every one published before, stored at once."""
+        learner, metadata = self.initial_state()
+        self.counters["resumed_from_update"] = int(learner.update_step)
+        served = Served(max(self.load_version(), int(learner.update_step)) + 1,
+                        metadata.get("checkpoint_id", ""), metadata.get("env_steps", 0))
+        self.store_version(served.version)
+        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), int(learner.update_step))
+        # The estimator's own Adam state (vision only; restarts with the process, its weights
+        # are in the checkpoint).
+        estimator_opt = ({} if self.vision is None
+                         else estimator_training.optimizer(self.file.estimator).init(learner.params["estimator"]))
+        state = TrainState(learner, estimator_opt, key)
+        if self.data_parallel is not None:
+            state = self.data_parallel.place_state(state)
+        return state, served
 
     def load_version(self) -> int:
         path = self.checkpoint_dir / "version.json"
@@ -211,11 +249,6 @@ class Learner:
 
     # --- messages ---
 
-    def parse(self, key: str, payload: bytes, version: int):
-        """-> ((CompactTrajectory, VisionCompact | None), lag) or None when rejected / stale."""
-        decoded = self.decode(key, payload)
-        return None if decoded is None else self.admit(*decoded, version=version)
-
     def decode(self, key: str, payload: bytes):
         """A trajectory message -> ((CompactTrajectory, VisionCompact | None), behaviour version),
         or None when it is rejected (counted by kind). Runs on the decoder thread (serve)."""
@@ -246,15 +279,6 @@ class Learner:
             self.counters["dropped_stale"] += 1
             return None
         return lag
-
-    def admit(self, trajectory, param_version: int, version: int):
-        """-> (trajectory, lag) when its behaviour version is at most max_policy_lag behind the
-        current one, else None (counted as stale); one message at a time (parse)."""
-        lag = self._lag(param_version, version)
-        if lag is None:
-            return None
-        self.lags.append(lag)
-        return trajectory, lag
 
     def take(self, batch: Batch, version: int):
         """-> the batch's device arrays when every trajectory in it is at most max_policy_lag
@@ -325,36 +349,28 @@ class Learner:
     # --- the loop ---
 
     def serve(self):
-        state, metadata = self.initial_state()
-        checkpoint_id, env_steps = metadata.get("checkpoint_id", ""), metadata.get("env_steps", 0)
-        self.counters["resumed_from_update"] = int(state.update_step)
-        version = max(self.load_version(), int(state.update_step)) + 1
-        self.store_version(version)
-        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), int(state.update_step))
-        # The estimator's own Adam state (vision only; restarts with the process, its weights
-        # are in the checkpoint).
-        estimator_opt = ({} if self.vision is None
-                         else estimator_training.optimizer(self.file.estimator).init(state.params["estimator"]))
-        if self.data_parallel is not None:
-            state, estimator_opt = self.data_parallel.place_state((state, estimator_opt))
+        state, served = self.resume()
         instance = f"{self.role}-{os.getpid()}"
         with open_session(self.file.zenoh) as session:
             league = LeagueClient(session, self.run, timeout_s=30.0)
             inbox = BoundedInbox(self.cfg.inbox, self.cfg.on_full)
             subscriber = session.declare_subscriber(keys.traj_any_actor(self.run, self.role), inbox)
             publisher = bulk_publisher(session, keys.params(self.run, self.role))
-            latest = {"bytes": params_message(self.role, state, version, checkpoint_id)}
+            latest = {"bytes": params_message(self.role, state.ppo, served.version, served.checkpoint_id)}
 
-            def on_params_query(query):
-                query.reply(keys.params(self.run, self.role), latest["bytes"])
+            def publish(message: bytes):  # pushed to the actors, and the answer to late joiners' query
+                latest["bytes"] = message
+                publisher.put(message)
 
-            params_queryable = session.declare_queryable(keys.params(self.run, self.role), on_params_query)
+            params_queryable = session.declare_queryable(
+                keys.params(self.run, self.role), lambda query: query.reply(keys.params(self.run, self.role),
+                                                                            latest["bytes"]))
             status = declare_status(session, keys.status(self.run, "learner", instance), self.status)
             token = session.liveliness().declare_token(keys.alive(self.run, "learner", instance))
-            publisher.put(latest["bytes"])
-            self.counters["version"] = version
+            publish(latest["bytes"])
+            self.counters["version"] = served.version
             progress(log, "learner %s serving at version %d (update %d); waiting for the actors' first trajectories",
-                     self.role, version, int(state.update_step))
+                     self.role, served.version, int(state.ppo.update_step))
             # Decoding a trajectory (checksum, finite check, shapes: ~47 ms for 4096 envs x 32
             # steps on a CPU core, benchmarks/learner_decode.py), joining a batch of them (~13 ms
             # for two) and copying it to the card run on a thread of their own, so they overlap
@@ -364,61 +380,68 @@ class Learner:
             batches: queue.Queue = queue.Queue(maxsize=1)
             decoder = threading.Thread(target=self._decode_loop, args=(inbox, batches), name="decoder", daemon=True)
             decoder.start()
-            curves = UpdateLog(self.role, self.cfg.metrics_path.format(run=self.run, role=self.role),
-                               None if not self.cfg.tensorboard_dir
-                               else self.cfg.tensorboard_dir.format(run=self.run, role=self.role))
             try:
-                while not self.stop.is_set():
-                    ready = self._next_batch(batches, decoder)
-                    if ready is None:
-                        continue
-                    placed = self.take(ready, version)
-                    if placed is None:
-                        continue
-                    batch, vision = placed
-                    key, k = jax.random.split(key)
-                    first = self.counters["updates"] == 0
-                    if first:
-                        progress(log, "learner %s has its first batch; compiling the update", self.role)
-                        t_first = time.monotonic()
-                    state, estimator_opt, metrics = self._update(state, estimator_opt, batch, vision, k)
-                    steps = int(np.prod(batch.log_prob.shape))
-                    env_steps += steps
-                    self.counters["updates"] += 1
-                    self.counters["agent_steps"] += steps
-                    if first:
-                        jax.block_until_ready(state.update_step)
-                        progress(log, "learner %s: first update done in %.1f s (compile included)", self.role,
-                                 time.monotonic() - t_first)
-                    if int(state.update_step) % self.cfg.checkpoint_every == 0:
-                        registered = self.counters["checkpoints_registered"]
-                        checkpoint_id = self.save(state, env_steps, league, checkpoint_id)
-                        if registered == 0 and self.counters["checkpoints_registered"] == 1:
-                            progress(log, "learner %s: first checkpoint %s in the league", self.role, checkpoint_id)
-                    version += 1
-                    self.store_version(version)
-                    latest["bytes"] = params_message(self.role, state, version, checkpoint_id)
-                    publisher.put(latest["bytes"])
-                    self.counters["version"] = version
-                    m = jax.device_get(metrics)  # scalars; the params above are already on the host
-                    self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
-                    curves.add(self.metrics, [trajectory[2] for trajectory, _ in ready.items], self.batch_lags, steps)
-                    if self.counters["updates"] % self.cfg.log_every == 0:
-                        curves.write(int(state.update_step), version, env_steps, self.counters)
-                    if self.counters["updates"] % 10 == 1:
-                        log.info("%s v%d  value loss %.3f  kl %.4f  terrain %s", self.role, version,
-                                 self.metrics["loss/value"], self.metrics["ppo/approx_kl"],
-                                 self.terrain_summary().get("level_share", "-"))
+                self._update_loop(state, served, batches, decoder, league, publish)
             finally:
                 self.stop.set()  # ends the decoder thread too
-                if self.counters["updates"]:
-                    self.save(state, env_steps, None, checkpoint_id)
                 inbox.close()
                 decoder.join(timeout=5.0)
-                curves.close()
                 for entity in (token, status, params_queryable, subscriber, publisher):
                     entity.undeclare()
         log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
+
+    def _update_loop(self, state: TrainState, served: Served, batches, decoder, league, publish):
+        """Batches -> `step` -> checkpoint, publish, log; until stop. The last state is saved
+        locally on the way out."""
+        curves = UpdateLog(self.role, self.cfg.metrics_path.format(run=self.run, role=self.role),
+                           None if not self.cfg.tensorboard_dir
+                           else self.cfg.tensorboard_dir.format(run=self.run, role=self.role))
+        try:
+            while not self.stop.is_set():
+                ready = self._next_batch(batches, decoder)
+                placed = None if ready is None else self.take(ready, served.version)
+                if placed is None:
+                    continue
+                first = self.counters["updates"] == 0
+                if first:
+                    progress(log, "learner %s has its first batch; compiling the update", self.role)
+                    t_first = time.monotonic()
+                state, metrics = self.step(state, placed)
+                steps = int(np.prod(placed[0].log_prob.shape))
+                served.env_steps += steps
+                self.counters["updates"] += 1
+                self.counters["agent_steps"] += steps
+                if first:
+                    jax.block_until_ready(state.ppo.update_step)
+                    progress(log, "learner %s: first update done in %.1f s (compile included)", self.role,
+                             time.monotonic() - t_first)
+                self._publish_update(state.ppo, served, league, publish)
+                m = jax.device_get(metrics)  # scalars; the params are already on the host
+                self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
+                curves.add(self.metrics, [trajectory[2] for trajectory, _ in ready.items], self.batch_lags, steps)
+                if self.counters["updates"] % self.cfg.log_every == 0:
+                    curves.write(int(state.ppo.update_step), served.version, served.env_steps, self.counters)
+                if self.counters["updates"] % 10 == 1:
+                    log.info("%s v%d  value loss %.3f  kl %.4f  terrain %s", self.role, served.version,
+                             self.metrics["loss/value"], self.metrics["ppo/approx_kl"],
+                             self.terrain_summary().get("level_share", "-"))
+        finally:
+            if self.counters["updates"]:
+                self.save(state.ppo, served.env_steps, None, served.checkpoint_id)
+            curves.close()
+
+    def _publish_update(self, learner: ppo.LearnerState, served: Served, league, publish):
+        """After an update: every `checkpoint_every` a checkpoint (local and in the league),
+        then the next param version, stored before its params are published."""
+        if int(learner.update_step) % self.cfg.checkpoint_every == 0:
+            registered = self.counters["checkpoints_registered"]
+            served.checkpoint_id = self.save(learner, served.env_steps, league, served.checkpoint_id)
+            if registered == 0 and self.counters["checkpoints_registered"] == 1:
+                progress(log, "learner %s: first checkpoint %s in the league", self.role, served.checkpoint_id)
+        served.version += 1
+        self.store_version(served.version)
+        publish(params_message(self.role, learner, served.version, served.checkpoint_id))
+        self.counters["version"] = served.version
 
     def _next_batch(self, batches: queue.Queue, decoder: threading.Thread) -> Batch | None:
         """The decoder's next placed batch, or None after 0.5 s without one (time counted in
@@ -445,6 +468,7 @@ class Learner:
                 items.append(self.returned.popleft())
             if len(items) < self.cfg.trajectories_per_update:
                 got = inbox.get(timeout=0.5)
+                self.counters["inbox_dropped"] = inbox.dropped  # drop_oldest's count
                 if got is None:
                     continue
                 try:

@@ -47,7 +47,6 @@ from sim.terrain.config import ConstrainedConfig
 
 BOX_SLOTS = 24
 PARKED, WALL, FENCE, PLATFORM, RAMP, POND, ROUGH, CLUTTER = range(8)
-KIND_NAMES = ("parked", "wall", "fence", "platform", "ramp", "pond", "rough", "clutter")
 PARKED_Z_M = -5.0
 WALL_HALF_THICKNESS_M = 0.06
 CELL_MARGIN_M = 0.4
@@ -113,7 +112,8 @@ def _lerp(pair, d):
 
 
 def _features(rng, d: float, cfg: ConstrainedConfig, half: float):
-    """The boxes and the safe zone of one layout (before the reachability check)."""
+    """The boxes and the safe zone of one layout (before the reachability check): the zone in a
+    corner cell of a 3 x 3 grid, one obstacle family in each other cell."""
     cell = 2 * half / 3
     usable = cell / 2 - CELL_MARGIN_M
     centres = [(-half + cell * (i + 0.5), -half + cell * (j + 0.5)) for i in range(3) for j in range(3)]
@@ -123,88 +123,122 @@ def _features(rng, d: float, cfg: ConstrainedConfig, half: float):
     rng.shuffle(others)
     roles = ["corridor", "platform", "platform", "pond", "rough", "walls2", "walls1", "clutter"]
     wall_h = lambda: cfg.min_height_m + d * (cfg.max_wall_height_m - cfg.min_height_m) * rng.uniform(0.75, 1.0)  # noqa: E731
-    out = []
+    out, zone = _safe_zone(centres[zone_cell], half, d, cfg, wall_h)
+    for cell_index, role in zip(others, roles):
+        out += _CELL_FEATURES[role](rng, d, cfg, centres[cell_index], usable, wall_h)
+    return out, zone
 
-    # Safe zone in the arena corner of zone_cell, fenced on its two inner sides.
-    cx, cy = centres[zone_cell]
-    sx, sy = np.sign(cx), np.sign(cy)
+
+def _safe_zone(centre, half: float, d: float, cfg: ConstrainedConfig, wall_h):
+    """The safe zone in the arena corner of its cell, fenced on its two inner sides."""
+    sx, sy = np.sign(centre[0]), np.sign(centre[1])
     s, t = cfg.safe_zone_side_m, WALL_HALF_THICKNESS_M
     entrance = _lerp(cfg.entrance_width_m, d)
     xs = sorted([sx * half, sx * (half - s)])
     ys = sorted([sy * half, sy * (half - s)])
     zone = np.array([xs[0], ys[0], xs[1], ys[1]])
     # Fence A: along the zone's inner x edge, the zone's full side plus the corner.
-    out.append(_upright(FENCE, sx * (half - s - t), sy * (half - (s + 2 * t) / 2), wall_h(), t, (s + 2 * t) / 2))
+    out = [_upright(FENCE, sx * (half - s - t), sy * (half - (s + 2 * t) / 2), wall_h(), t, (s + 2 * t) / 2)]
     # Fence B: along the inner y edge from the arena wall, stopping `entrance` short of fence A.
     length_b = max(s - entrance, 0.1)
     out.append(_upright(FENCE, sx * (half - length_b / 2), sy * (half - s - t), wall_h(), length_b / 2, t))
-
-    for cell_index, role in zip(others, roles):
-        cx, cy = centres[cell_index]
-        if role == "corridor":
-            yaw = rng.integers(2) * math.pi / 2 + rng.uniform(-0.2, 0.2)
-            width = _lerp(cfg.corridor_width_m, d)
-            h = wall_h()
-            for side in (-1, 1):
-                off = side * (width / 2 + t)
-                out.append(_upright(WALL, cx - off * math.sin(yaw), cy + off * math.cos(yaw), h, 1.1, t, yaw))
-        elif role == "platform":
-            height = 0.02 + d * (cfg.max_platform_height_m - 0.02)
-            p, run = rng.uniform(0.45, 0.6), 1.0
-            yaw = rng.integers(4) * math.pi / 2
-            u = np.array([math.cos(yaw), math.sin(yaw)])  # from the platform towards the ramp
-            pc = np.array([cx, cy]) - u * run / 2
-            out.append(_upright(PLATFORM, pc[0], pc[1], height, p, p, yaw))
-            edge = pc + u * p
-            out.append(_ramp(edge[0], edge[1], yaw + math.pi, height, run, 0.35))
-        elif role == "pond":
-            depth = 0.02 + d * (cfg.max_deck_height_m - 0.02)
-            yaw = rng.integers(2) * math.pi / 2
-            u = np.array([math.cos(yaw), math.sin(yaw)])
-            gap, run, deck = 0.1 + 0.2 * d, 0.6, 0.25  # deck: half-length along u
-            for side in (-1, 1):
-                inner = np.array([cx, cy]) + side * u * (gap / 2 + run)  # the deck's inner edge
-                deck_c = inner + side * u * deck
-                out.append(_upright(POND, deck_c[0], deck_c[1], depth, deck, 0.7, yaw))
-                climb = yaw if side > 0 else yaw + math.pi  # climbs from the gap to the deck
-                out.append(_ramp(inner[0], inner[1], climb, depth, run, 0.7))
-        elif role == "rough":
-            yaw = rng.uniform(-math.pi, math.pi)
-            for i in (-1, 1):
-                for j in (-1, 1):
-                    local = np.array([i * 0.36, j * 0.36])
-                    c, s_ = math.cos(yaw), math.sin(yaw)
-                    x, y = cx + c * local[0] - s_ * local[1], cy + s_ * local[0] + c * local[1]
-                    lift = rng.uniform(0.0, 0.06 * d)
-                    tilt = cfg.max_slab_tilt_rad * d
-                    out.append(_box(ROUGH, x, y, lift, 0.35, 0.35, 0.03, yaw,
-                                    rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt)))
-        elif role == "walls2":
-            yaw = rng.integers(2) * math.pi / 2 + rng.uniform(-0.3, 0.3)
-            for side in (-1, 1):
-                length = rng.uniform(0.5, 0.9)
-                along = rng.uniform(-(usable - length) * 0.5, (usable - length) * 0.5)
-                off = side * 0.6
-                x = cx + along * math.cos(yaw) - off * math.sin(yaw)
-                y = cy + along * math.sin(yaw) + off * math.cos(yaw)
-                out.append(_upright(WALL, x, y, wall_h(), length, t, yaw))
-        elif role == "walls1":
-            yaw = rng.uniform(-math.pi, math.pi)
-            out.append(_upright(WALL, cx, cy, wall_h(), rng.uniform(0.6, 1.1), t, yaw))
-        elif role == "clutter":
-            count = int(round(5 * d))
-            placed = []
-            for _ in range(200):
-                if len(placed) == count:
-                    break
-                p = np.array([cx, cy]) + rng.uniform(-usable + 0.2, usable - 0.2, size=2)
-                if all(np.linalg.norm(p - q) > 0.6 for q in placed):
-                    placed.append(p)
-            for p in placed:
-                hx, hy = rng.uniform(0.1, 0.2, size=2)
-                height = 0.05 + d * 0.25 * rng.uniform(0.6, 1.0)
-                out.append(_upright(CLUTTER, p[0], p[1], height, hx, hy, rng.uniform(-math.pi, math.pi)))
     return out, zone
+
+
+# One obstacle family per cell: (rng, difficulty, cfg, cell centre, usable half-width, wall
+# height draw) -> boxes. Each draws from rng in a fixed order, so a seed gives one layout.
+
+def _corridor(rng, d, cfg, centre, usable, wall_h):
+    cx, cy = centre
+    t = WALL_HALF_THICKNESS_M
+    yaw = rng.integers(2) * math.pi / 2 + rng.uniform(-0.2, 0.2)
+    width = _lerp(cfg.corridor_width_m, d)
+    h = wall_h()
+    out = []
+    for side in (-1, 1):
+        off = side * (width / 2 + t)
+        out.append(_upright(WALL, cx - off * math.sin(yaw), cy + off * math.cos(yaw), h, 1.1, t, yaw))
+    return out
+
+
+def _platform(rng, d, cfg, centre, usable, wall_h):
+    height = 0.02 + d * (cfg.max_platform_height_m - 0.02)
+    p, run = rng.uniform(0.45, 0.6), 1.0
+    yaw = rng.integers(4) * math.pi / 2
+    u = np.array([math.cos(yaw), math.sin(yaw)])  # from the platform towards the ramp
+    pc = np.array(centre) - u * run / 2
+    edge = pc + u * p
+    return [_upright(PLATFORM, pc[0], pc[1], height, p, p, yaw), _ramp(edge[0], edge[1], yaw + math.pi, height, run, 0.35)]
+
+
+def _pond(rng, d, cfg, centre, usable, wall_h):
+    depth = 0.02 + d * (cfg.max_deck_height_m - 0.02)
+    yaw = rng.integers(2) * math.pi / 2
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    gap, run, deck = 0.1 + 0.2 * d, 0.6, 0.25  # deck: half-length along u
+    out = []
+    for side in (-1, 1):
+        inner = np.array(centre) + side * u * (gap / 2 + run)  # the deck's inner edge
+        deck_c = inner + side * u * deck
+        out.append(_upright(POND, deck_c[0], deck_c[1], depth, deck, 0.7, yaw))
+        climb = yaw if side > 0 else yaw + math.pi  # climbs from the gap to the deck
+        out.append(_ramp(inner[0], inner[1], climb, depth, run, 0.7))
+    return out
+
+
+def _rough(rng, d, cfg, centre, usable, wall_h):
+    cx, cy = centre
+    yaw = rng.uniform(-math.pi, math.pi)
+    c, s = math.cos(yaw), math.sin(yaw)
+    tilt = cfg.max_slab_tilt_rad * d
+    out = []
+    for i in (-1, 1):
+        for j in (-1, 1):
+            lx, ly = i * 0.36, j * 0.36
+            x, y = cx + c * lx - s * ly, cy + s * lx + c * ly
+            lift = rng.uniform(0.0, 0.06 * d)
+            out.append(_box(ROUGH, x, y, lift, 0.35, 0.35, 0.03, yaw, rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt)))
+    return out
+
+
+def _two_walls(rng, d, cfg, centre, usable, wall_h):
+    cx, cy = centre
+    yaw = rng.integers(2) * math.pi / 2 + rng.uniform(-0.3, 0.3)
+    out = []
+    for side in (-1, 1):
+        length = rng.uniform(0.5, 0.9)
+        along = rng.uniform(-(usable - length) * 0.5, (usable - length) * 0.5)
+        off = side * 0.6
+        x = cx + along * math.cos(yaw) - off * math.sin(yaw)
+        y = cy + along * math.sin(yaw) + off * math.cos(yaw)
+        out.append(_upright(WALL, x, y, wall_h(), length, WALL_HALF_THICKNESS_M, yaw))
+    return out
+
+
+def _one_wall(rng, d, cfg, centre, usable, wall_h):
+    yaw = rng.uniform(-math.pi, math.pi)
+    return [_upright(WALL, centre[0], centre[1], wall_h(), rng.uniform(0.6, 1.1), WALL_HALF_THICKNESS_M, yaw)]
+
+
+def _clutter(rng, d, cfg, centre, usable, wall_h):
+    count = int(round(5 * d))
+    placed = []
+    for _ in range(200):
+        if len(placed) == count:
+            break
+        p = np.array(centre) + rng.uniform(-usable + 0.2, usable - 0.2, size=2)
+        if all(np.linalg.norm(p - q) > 0.6 for q in placed):
+            placed.append(p)
+    out = []
+    for p in placed:
+        hx, hy = rng.uniform(0.1, 0.2, size=2)
+        height = 0.05 + d * 0.25 * rng.uniform(0.6, 1.0)
+        out.append(_upright(CLUTTER, p[0], p[1], height, hx, hy, rng.uniform(-math.pi, math.pi)))
+    return out
+
+
+_CELL_FEATURES = {"corridor": _corridor, "platform": _platform, "pond": _pond, "rough": _rough,
+                  "walls2": _two_walls, "walls1": _one_wall, "clutter": _clutter}
 
 
 def _footprint_mask(axis, kinds, centre, quat, half, grow, which):

@@ -52,3 +52,13 @@ def test_the_check_sees_a_broken_rule(tmp_path, monkeypatch):
                                   "services.evaluator"]
     finally:
         bad.unlink()
+
+
+def test_the_supervisor_and_its_profile_reader_load_neither_jax_nor_zenoh():
+    """It starts (fork + exec) every service, so nothing of JAX or Zenoh may be loaded in it."""
+    import subprocess
+    import sys
+
+    probe = "import sys, deploy.supervisor, deploy.profile; print(sorted({'jax', 'zenoh'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr[-2000:] or out.stdout

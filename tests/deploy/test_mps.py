@@ -111,7 +111,7 @@ def test_each_service_gets_the_daemon_folders_and_only_its_own_sm_cap(tmp_path, 
     assert actors["CUDA_MPS_ACTIVE_THREAD_PERCENTAGE"] == "80"
     assert "CUDA_MPS_ACTIVE_THREAD_PERCENTAGE" not in learner
     assert learner["JAX_PLATFORMS"] == "cuda" and supervisor.env_for("dashboard")["JAX_PLATFORMS"] == "cpu"
-    assert check_devices(path, sections, cards=1) is None
+    assert check_devices(sections, cards=1) is None
     # without MPS nothing of it reaches the services
     plain = load_deploy(read_profile(resolve("gpu")) | {"deploy": {"platform": "gpu", "mps": False}})
     assert "CUDA_MPS_PIPE_DIRECTORY" not in Supervisor(path, plain, ("league_db",)).env_for("actor_pool")
@@ -121,7 +121,7 @@ def test_a_profile_asking_for_mps_without_the_tools_is_refused_before_anything_s
     path = tmp_path / "p.toml"
     path.write_text(profile_text(tmp_path, "tcp/127.0.0.1:7447"))
     monkeypatch.setenv("PATH", os.path.dirname(sys.executable))
-    problem = check_devices(path, load_deploy(read_profile(path)), cards=1)
+    problem = check_devices(load_deploy(read_profile(path)), cards=1)
     assert "nvidia-cuda-mps-control is not on PATH" in problem
 
 

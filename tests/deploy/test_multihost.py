@@ -8,8 +8,6 @@ a certificate of the wrong name, gets nothing through.
 """
 
 import json
-import os
-import pathlib
 import subprocess
 import time
 import uuid

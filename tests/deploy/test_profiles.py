@@ -9,7 +9,7 @@ import pytest
 
 from deploy.profile import dump_toml, load_deploy, read_profile, resolve
 from deploy.supervisor import check_devices
-from services.common.config import ConfigError
+from services.common.config import HUB_ENDPOINT, ConfigError
 from tests.league_db.conftest import ROOT
 
 
@@ -65,11 +65,28 @@ def test_host_tables_merge_and_a_missing_host_is_explained():
 def test_card_placement_is_checked_against_the_host():
     path = resolve("multigpu")
     sections = load_deploy(read_profile(path))
-    assert check_devices(path, sections, cards=4) is None
-    assert "this host has 2 card(s)" in check_devices(path, sections, cards=2)
-    assert "no GPU" in check_devices(path, sections, cards=None)
+    assert check_devices(sections, cards=4) is None
+    assert "this host has 2 card(s)" in check_devices(sections, cards=2)
+    assert "no GPU" in check_devices(sections, cards=None)
     local = resolve("local")
-    assert check_devices(local, load_deploy(read_profile(local)), cards=None) is None
+    assert check_devices(load_deploy(read_profile(local)), cards=None) is None
+
+
+def test_the_supervisor_reads_other_sections_through_the_typed_loader(tmp_path):
+    """Its views of [league_db], [actor_pool] and [zenoh]: only the keys it needs, with the
+    loader's types and errors (deploy.profile check validates the rest of those sections)."""
+    sections = load_deploy(read_profile(resolve("multigpu")))
+    assert sections.actor_pool.devices and all(isinstance(d, str) for d in sections.actor_pool.devices)
+    local = load_deploy(read_profile(resolve("local")))
+    assert local.league_db.endpoint == HUB_ENDPOINT and local.zenoh.connect == (HUB_ENDPOINT,)
+    mapping = read_profile(resolve("local"))
+    custom = load_deploy({**mapping, "league_db": {**mapping.get("league_db", {}), "endpoint": "tcp/127.0.0.1:7999"},
+                          "zenoh": {"connect": ["tcp/127.0.0.1:7999"]}})
+    assert custom.league_db.endpoint == "tcp/127.0.0.1:7999" and custom.zenoh.connect == ("tcp/127.0.0.1:7999",)
+    with pytest.raises(ConfigError, match="actor_pool.devices"):
+        load_deploy({**mapping, "actor_pool": {"devices": "0"}})  # a string, not a list of cards
+    with pytest.raises(ConfigError, match="zenoh"):
+        load_deploy({**mapping, "zenoh": {"mode": "hub"}})
 
 
 def test_the_placement_spreads_every_card_alike_and_the_deploy_script_uses_per_role_cards():

@@ -2,14 +2,12 @@
 
 import json
 import os
-import sqlite3
 import subprocess
 import sys
 import time
 
 import msgpack
 import pytest
-import zenoh
 
 from services.common import codec, keys
 from services.common.league_client import LeagueClient, LeagueError
@@ -17,6 +15,7 @@ from services.common.zenoh_session import ZenohConfig, open_session
 from services.league_db.store import LeagueStore
 
 from .conftest import ROOT, ServiceProcess
+from .writer import stored_result_ids
 
 
 @pytest.fixture
@@ -65,7 +64,7 @@ def test_concurrent_writers_lose_nothing_and_count_nothing_twice(service, client
     matrix = client.matrix()
     store = store_of(service)
     try:
-        assert store.result_ids("t") == set(ids)
+        assert stored_result_ids(store, "t") == set(ids)
         expected_episodes = sum(r[9] for r in store.db.query("SELECT * FROM results WHERE run = 't'"))
     finally:
         store.close()
@@ -88,7 +87,7 @@ def test_kill_9_during_a_write_storm_keeps_every_acknowledged_result(service, cl
     assert len(ids) == len(set(ids)) == 3 * 400 * 5
     store = store_of(service)
     try:
-        stored = store.result_ids("t")
+        stored = stored_result_ids(store, "t")
         assert before <= stored and set(ids) == stored  # nothing acknowledged lost
         episodes = sum(r[0] for r in store.db.query("SELECT episodes FROM results WHERE run = 't'"))
         cell = store.matrix("t")["cells"][0]

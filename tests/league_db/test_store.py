@@ -7,7 +7,7 @@ import pytest
 from services.league_db.blobs import BlobError
 from services.league_db.store import LeagueStore, RequestError
 
-from .writer import result
+from .writer import result, stored_result_ids
 
 
 @pytest.fixture
@@ -54,7 +54,7 @@ def test_a_bad_result_writes_nothing(store):
         store.report_results("r", {"results": [result("u1", "nope", prey, 0)]})
     with pytest.raises(RequestError, match="is a prey checkpoint"):
         store.report_results("r", {"results": [result("w1", prey, prey, 0)]})
-    assert store.result_ids("r") == set()
+    assert stored_result_ids(store, "r") == set()
 
 
 def test_ratings_snapshots_feed_standings(store):
@@ -63,6 +63,19 @@ def test_ratings_snapshots_feed_standings(store):
         {"checkpoint_id": pred, "rating": 0.5, "rating_se": 0.1, "elo": 1210.0, "nash_weight": 1.0}]})["snapshot"] == 1
     row = store.standings("r", role="predator")[0]
     assert row["rating"] == 0.5 and row["nash_weight"] == 1.0
+
+
+def test_every_league_op_goes_through_one_dispatch(store):
+    pred = store.apply("register_checkpoint", "r", {"role": "predator", "learner_step": 1, "env_steps": 10,
+                                                    "blob": b"p1"})
+    assert store.apply("checkpoints", "r", {"role": "predator"}) == store.list_checkpoints("r", "predator") == [pred]
+    assert store.apply("checkpoints", "r", {"id": pred["id"]}) == [pred]
+    assert store.apply("blob", "r", {"checkpoint_id": pred["id"]})["data"] == b"p1"
+    assert store.apply("standings", "r", {}) == store.standings("r")
+    assert store.apply("matrix", "r", {}) == store.matrix("r")
+    assert store.apply("matches", "r", {"limit": 5}) == store.matches("r", 5)
+    with pytest.raises(RequestError, match="unknown operation 'drop_tables'"):
+        store.apply("drop_tables", "r", {})
 
 
 def test_corrupted_blob_is_detected(store):

@@ -41,3 +41,8 @@ def main(argv):
 
 if __name__ == "__main__":
     main(sys.argv[1:])
+
+
+def stored_result_ids(store, run: str) -> set[str]:
+    """Every result id the store holds for `run` (read straight from its table)."""
+    return {r[0] for r in store.db.query("SELECT result_id FROM results WHERE run = ?", (run,))}

@@ -98,3 +98,31 @@ def test_policy_params_come_out_of_a_blob_exactly_and_a_wrong_blob_is_refused(le
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert len(policy_blob) < len(blob) / 3
     assert checkpoint.metadata_of_bytes(policy_blob)["contents"] == "policy"
+
+
+def test_the_policy_cache_fetches_each_blob_once_keeps_the_latest_and_refuses_a_foreign_one(learner):
+    import hashlib
+
+    from sim.networks import policy_params
+
+    networks, state = learner
+    template = policy_params(networks.init(jax.random.PRNGKey(5)))
+    blobs = {f"r:prey:{i}": checkpoint.policy_to_bytes(policy_params(state.params), {"step": i}) for i in range(3)}
+    sha = {k: hashlib.sha256(b).hexdigest() for k, b in blobs.items()}
+
+    class League:  # league_db's blob fetch, counted
+        fetches: list = []
+
+        def fetch_blob(self, checkpoint_id):
+            self.fetches.append(checkpoint_id)
+            return blobs[checkpoint_id]
+
+    league, cache = League(), checkpoint.PolicyCache(template, size=2)
+    for ckpt in ("r:prey:0", "r:prey:1", "r:prey:0", "r:prey:2", "r:prey:1"):
+        cache.get(league, ckpt, sha[ckpt])
+    # 0 and 1 fetched; 0 again from memory (now the newest); 2 pushes out 1; 1 fetched again.
+    assert league.fetches == ["r:prey:0", "r:prey:1", "r:prey:2", "r:prey:1"] and cache.fetched == 4
+    assert list(cache.items) == [sha["r:prey:2"], sha["r:prey:1"]]
+    with pytest.raises(checkpoint.CheckpointError, match="sha256 differs"):
+        cache.get(league, "r:prey:0", "0" * 64)  # league_db gave other bytes than matchmaking named
+    assert "0" * 64 not in cache.items

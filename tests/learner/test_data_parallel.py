@@ -12,7 +12,7 @@ from tests.league_db.conftest import ROOT
 SCRIPT = r'''
 import json, sys
 import jax, numpy as np
-from services.learner.service import Learner, load_learner_file
+from services.learner.service import Learner, TrainState, load_learner_file
 from sim import compact
 
 assert len(jax.local_devices()) == 2, jax.local_devices()
@@ -33,16 +33,18 @@ def trajectory(T, B):
 def leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
-state, _ = single.initial_state()
-key = jax.random.PRNGKey(3)
+ppo_state, _ = single.initial_state()
+state = TrainState(ppo_state, {}, jax.random.PRNGKey(3))
 out = {"cards": dp.counters.get("data_parallel_cards")}
 for B in (4, 3):  # 3 envs do not split over 2 cards: replicated
     c = trajectory(8, B)
-    s1, _, m1 = single._update(state, {}, c, None, key)
-    (cs, vs), split = dp.data_parallel.place_batch(c, None)
-    s2, _, m2 = dp._update(dp.data_parallel.place_state(state), {}, cs, vs, key)
+    s1, m1 = single.step(state, (c, None))
+    placed, split = dp.data_parallel.place_batch(c, None)
+    cs = placed[0]
+    s2, m2 = dp.step(dp.data_parallel.place_state(state), placed)
+    s1, s2 = s1.ppo, s2.ppo
     diff = np.concatenate([np.abs(a - b).ravel() for a, b in zip(leaves(s1.params), leaves(s2.params))])
-    moved = max(float(np.abs(a - b).max()) for a, b in zip(leaves(state.params), leaves(s1.params)))
+    moved = max(float(np.abs(a - b).max()) for a, b in zip(leaves(ppo_state.params), leaves(s1.params)))
     out[B] = {"split": split, "shard_envs": cs.features.addressable_shards[0].data.shape[1],
               "state_cards": len(jax.tree_util.tree_leaves(s2.params)[0].sharding.device_set),
               "max_diff": float(diff.max()), "p99_diff": float(np.quantile(diff, 0.99)), "moved": moved,

@@ -20,6 +20,7 @@ class ListInbox:
 
     def __init__(self, items):
         self.items = list(items)
+        self.dropped = 0  # drop_oldest's count, as BoundedInbox keeps it
 
     def get(self, timeout):
         return self.items.pop(0) if self.items else None

@@ -10,7 +10,6 @@ import numpy as np
 
 from services.actor_pool.service import Worker, load_actor_pool_file
 from services.common import wire
-from services.learner import estimator_training
 from services.learner.service import Learner, load_learner_file
 from sim import compact
 from sim.networks import gaussian_log_prob
@@ -31,24 +30,26 @@ def test_a_vision_trajectory_travels_and_trains_the_estimator_on_the_learner(tmp
     file = load_learner_file(None, {**SHARED, "learner.max_truncated": 8, "ppo.minibatches": 2,
                                     "estimator.minibatches": 2, "learner.checkpoint_dir": str(tmp_path / "ckpt")})
     learner = Learner(file, "prey")
-    (c, v, stats), lag = learner.parse("k", payload, version=1)
+    (c, v, stats), behaviour_version = learner.decode("k", payload)
     assert stats == {}  # this message carries no rollout statistics
-    assert lag == 0
+    assert behaviour_version == 1
     rebuilt, _, _ = compact.rebuild(learner.layout, c, v)
     assert rebuilt.actor_obs.shape[-1] == learner.networks.actor_obs_size
     mean, log_std = learner.networks.distribution(worker.template, rebuilt.actor_obs)
     np.testing.assert_allclose(np.asarray(gaussian_log_prob(rebuilt.action, mean, log_std)), np.asarray(c.log_prob),
                                atol=1e-3)  # the behaviour log-prob the actor sent: ratio 1
 
-    state, _ = learner.initial_state()
-    opt = estimator_training.optimizer(file.estimator).init(state.params["estimator"])
-    new_state, _, metrics = learner._update(state, opt, c, v, jax.random.PRNGKey(2))
+    state, served = learner.resume()
+    assert served.version == 1 and served.checkpoint_id == "" and state.estimator_opt  # the estimator's Adam
+    new_state, metrics = learner.step(state, (c, v))
     assert np.isfinite(float(metrics["estimator/loss"])) and np.isfinite(float(metrics["loss/value"]))
     moved = jax.tree_util.tree_map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
-                                   state.params["estimator"], new_state.params["estimator"])
+                                   state.ppo.params["estimator"], new_state.ppo.params["estimator"])
     assert max(jax.tree_util.tree_leaves(moved)) > 0
+    assert int(new_state.ppo.update_step) == int(state.ppo.update_step) + 1
+    assert not np.array_equal(np.asarray(new_state.key), np.asarray(state.key))  # the next update's key
 
     # A vision trajectory without its vision arrays is rejected and counted, not a crash.
     bare = {k: a for k, a in arrays.items() if not k.startswith(compact.VISION_PREFIX)}
-    assert learner.parse("k", wire.encode(wire.Message("trajectory", "prey", bare, param_version=1)), version=1) is None
+    assert learner.decode("k", wire.encode(wire.Message("trajectory", "prey", bare, param_version=1))) is None
     assert learner.rejected.snapshot()

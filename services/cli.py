@@ -337,21 +337,26 @@ def _repository_of(profile: pathlib.Path | None) -> pathlib.Path:
     return REPO
 
 
+def _callers(value: str, must_exist: bool) -> str | None:
+    """A path the caller gave, relative to where they stand, made absolute (the command then
+    runs elsewhere); None when `must_exist` and no such file is there (not a path of theirs)."""
+    mine = pathlib.Path.cwd() / value
+    return None if must_exist and not mine.is_file() else str(mine)
+
+
 def _run_from_repository(args) -> None:
     """Commands work from any directory: the caller's relative paths become absolute, then the
     command runs in the profile's repository, where the profile's own relative paths
     (runs/{run}, the league database, recordings) point."""
-    cwd = pathlib.Path.cwd()
     for name in PATH_ARGS:
         value = getattr(args, name, None)
         if not isinstance(value, str) or not value:
             continue
-        mine = cwd / value
-        if name == "config" and value == DEFAULT_PROFILE and not mine.exists():
-            continue  # the default profile: the repository's own
-        if name == "match" and not mine.exists():
-            continue  # a result id, not a file
-        setattr(args, name, str(mine))
+        # the default profile is the repository's own unless the caller has one; a match
+        # that is no file is a result id
+        mine = _callers(value, must_exist=(name == "config" and value == DEFAULT_PROFILE) or name == "match")
+        if mine is not None:
+            setattr(args, name, mine)
     config = getattr(args, "config", None)
     os.chdir(_repository_of(pathlib.Path(config) if config else None))
 
@@ -364,8 +369,8 @@ def _deploy(argv: list[str]) -> int:
     repository (a --profile file named relative to the caller is made absolute first)."""
     argv = list(argv)
     for i, arg in enumerate(argv[:-1]):
-        if arg == "--profile" and (pathlib.Path.cwd() / argv[i + 1]).is_file():
-            argv[i + 1] = str(pathlib.Path.cwd() / argv[i + 1])
+        if arg == "--profile":  # a named profile (local, gpu) is no file of the caller's
+            argv[i + 1] = _callers(argv[i + 1], must_exist=True) or argv[i + 1]
     os.chdir(REPO)
     from deploy import supervisor
 

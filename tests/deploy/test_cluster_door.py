@@ -13,7 +13,7 @@ import time
 import pytest
 
 from deploy import cluster
-from tests.deploy.test_multihost import Namespaces
+from tests.deploy.netns import Namespaces
 
 
 def in_ns(ns: str, *cmd, env=None, timeout=120):
@@ -34,7 +34,7 @@ def refused(ns: str, *cmd, env, marker: str = "NODES", timeout=15) -> bool:
 def door(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cluster")
     try:
-        net = Namespaces()
+        net = Namespaces(subnet=78)
     except RuntimeError as err:
         pytest.fail(f"this test needs root and ip netns (CAP_NET_ADMIN): {err}")
     creds = tmp / "creds"

@@ -287,7 +287,9 @@ def check(path: pathlib.Path) -> None:
 
     # Every section any service reads, with the class that service reads it with, plus [deploy]
     # and [dashboard] (its class lives in services/common, so nothing here imports the dashboard).
-    sections: dict[str, type] = {"deploy": DeployConfig, "dashboard": DashboardConfig}
+    from deploy.manifest import ClusterSection
+
+    sections: dict[str, type] = {"deploy": DeployConfig, "dashboard": DashboardConfig, "cluster": ClusterSection}
     for service_file in (ServiceFile, LearnerFile, ActorPoolFile, EvaluatorFile, RouterFile):
         sections.update(typing.get_type_hints(service_file))
     # made with real (not string) annotations, so the loader's type hints resolve

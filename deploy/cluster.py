@@ -12,13 +12,16 @@ token alone would travel in clear. Every node needs both: a process without them
 join the cluster nor submit to it. The dashboard and its job API listen on loopback only.
 
 The credentials folder holds `ca.pem`, `ray-node.pem` / `ray-node.key` (the node certificate:
-its subjectAltName lists every node address) and `ray-token` (mode 0600). On Kubernetes the
-same files come from a Secret (issue 27's manifest); by hand, copy the folder to every node.
+its subjectAltName lists every node address), `ray-token` (mode 0600) and the Zenoh member pair
+`pounce-member.pem` / `.key` (same CA, same addresses; the league's services get it through Ray,
+deploy/ray_league.py). On Kubernetes the same files come from a Secret (deploy/manifest.py); by
+hand, copy the folder to every node.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import secrets
@@ -29,19 +32,28 @@ import sys
 from deploy import certs
 
 NODE_CERTIFICATE = "ray-node"
+ZENOH_CERTIFICATE = "pounce-member"  # the common name the hub router's access control admits
 TOKEN_FILE = "ray-token"
 GCS_PORT = 6379
 
 
 def make_credentials(directory: pathlib.Path, ips=(), dns=()) -> dict[str, str]:
-    """The CA (made once, reused), a node certificate for `ips` / `dns` and a token (made once:
-    rotating it means restarting every node)."""
+    """The CA (made once, reused), a Ray node certificate and a Zenoh member certificate for
+    `ips` / `dns`, and a token (made once: rotating it means restarting every node)."""
     paths = certs.make(directory, NODE_CERTIFICATE, ips, dns)
+    zenoh = certs.make(directory, ZENOH_CERTIFICATE, ips, dns)
     token = directory / TOKEN_FILE
     if not token.is_file():
         token.write_text(secrets.token_hex(32))
         token.chmod(0o600)
-    return {**paths, "token": str(token)}
+    return {**paths, "zenoh_certificate": zenoh["certificate"], "zenoh_private_key": zenoh["private_key"],
+            "token": str(token)}
+
+
+def credential_files() -> tuple[str, ...]:
+    """The files of a credentials folder every node needs (not the CA's key)."""
+    return ("ca.pem", f"{NODE_CERTIFICATE}.pem", f"{NODE_CERTIFICATE}.key", TOKEN_FILE,
+            f"{ZENOH_CERTIFICATE}.pem", f"{ZENOH_CERTIFICATE}.key")
 
 
 def node_env(directory: pathlib.Path, base: dict[str, str] | None = None) -> dict[str, str]:
@@ -72,8 +84,6 @@ def start_args(ip: str, num_cpus: float, resources: dict[str, float] | None = No
                head: bool = False, address: str = "", object_store_mb: int | None = None) -> list[str]:
     """`ray start` for a head (GCS on `ip`:6379, dashboard on loopback) or a node joining
     `address`; CPUs declared logically, custom resources as given (league_db's volume)."""
-    import json
-
     args = [_ray(), "start", f"--node-ip-address={ip}", f"--num-cpus={num_cpus}", "--disable-usage-stats"]
     if resources:
         args.append(f"--resources={json.dumps(resources)}")
@@ -88,11 +98,13 @@ def start_args(ip: str, num_cpus: float, resources: dict[str, float] | None = No
 
 def start(credentials: pathlib.Path, ip: str, num_cpus: float, resources=None, head: bool = False,
           address: str = "", prefix: tuple[str, ...] = (), object_store_mb: int | None = None,
-          timeout_s: float = 180.0) -> subprocess.CompletedProcess:
+          timeout_s: float = 180.0, extra_env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     """Runs `ray start` (under `prefix`, e.g. `ip netns exec NS`) with the credentials; the node's
-    daemons keep running after it returns."""
+    daemons keep running after it returns. `extra_env`: Ray's own settings as RAY_<name>
+    variables (e.g. RAY_health_check_period_ms on the head)."""
     return subprocess.run([*prefix, *start_args(ip, num_cpus, resources, head, address, object_store_mb)],
-                          env=node_env(credentials), capture_output=True, text=True, timeout=timeout_s)
+                          env={**node_env(credentials), **(extra_env or {})}, capture_output=True, text=True,
+                          timeout=timeout_s)
 
 
 def main(argv=None) -> int:
@@ -115,8 +127,6 @@ def main(argv=None) -> int:
         for k, v in make_credentials(pathlib.Path(args.directory), args.ip, args.dns).items():
             print(f"{k:12s} {v}")
         return 0
-    import json
-
     done = start(pathlib.Path(args.credentials), args.ip, args.num_cpus, json.loads(args.resources),
                  head=args.command == "head", address=getattr(args, "address", ""))
     sys.stdout.write(done.stdout)

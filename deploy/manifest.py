@@ -61,10 +61,8 @@ class ClusterSection:
 
 
 def _secret(cfg: ClusterSection, credentials: pathlib.Path) -> dict:
-    files = {"ca.pem": "ca.pem", f"{door.NODE_CERTIFICATE}.pem": f"{door.NODE_CERTIFICATE}.pem",
-             f"{door.NODE_CERTIFICATE}.key": f"{door.NODE_CERTIFICATE}.key", door.TOKEN_FILE: door.TOKEN_FILE}
     door.node_env(credentials, {})  # raises when a credential is missing
-    data = {key: base64.b64encode((credentials / name).read_bytes()).decode() for key, name in files.items()}
+    data = {name: base64.b64encode((credentials / name).read_bytes()).decode() for name in door.credential_files()}
     return {"apiVersion": "v1", "kind": "Secret", "type": "Opaque",
             "metadata": {"name": f"{cfg.name}-credentials", "namespace": cfg.namespace}, "data": data}
 

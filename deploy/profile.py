@@ -105,8 +105,15 @@ class MpsThreads(_PerKind):
     dashboard: int = 0
 
 
+ENGINES = ("embedded", "ray")
+RAY_SERVICES = ("league_db", "learner_predator", "learner_prey", "actor_pool", "evaluator")
+
+
 @dataclasses.dataclass(frozen=True)
 class DeployConfig:
+    engine: str = "embedded"
+    """embedded: our supervisor starts the services on this machine (one machine, no Ray);
+    ray: each service is a Ray actor on the cluster at [ray].address (deploy/ray_league.py)."""
     services: tuple[str, ...] = DEFAULT_SERVICES
     """What `deploy/up` starts on this host (the hub, league_db or router, always first)."""
     platform: str = "cpu"
@@ -143,6 +150,15 @@ class DeployConfig:
             raise ValueError("deploy.services lists a service twice")
         if self.platform not in ("cpu", "gpu"):
             raise ValueError(f"deploy.platform must be cpu or gpu, got {self.platform!r}")
+        if self.engine not in ENGINES:
+            raise ValueError(f"deploy.engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        if self.engine == "ray":
+            others = [s for s in self.services if s not in RAY_SERVICES]
+            if others:
+                raise ValueError(f"deploy.services: {others[0]!r} does not run on the Ray engine (league_db is the "
+                                 "hub router there; run `pounce dashboard` where you watch)")
+            if self.mps:
+                raise ValueError("deploy.mps is the embedded engine's (Ray places the services on cards itself)")
         if self.mps and self.platform != "gpu":
             raise ValueError("deploy.mps needs deploy.platform = gpu (MPS shares a CUDA card)")
         capped = [f.name for f in dataclasses.fields(self.mps_thread_percentage)
@@ -157,6 +173,54 @@ class DeployConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class RayCpus(_PerKind):
+    """Logical CPUs each service's Ray actor asks for (an actor-pool worker: `actor_pool`)."""
+
+    bounds = (0.0, 1024.0, "ray.num_cpus")
+    league_db: float = 1.0
+    learner: float = 1.0
+    actor_pool: float = 1.0
+    evaluator: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RayGpus(_PerKind):
+    """GPUs each service's Ray actor asks for; Ray sets the actor's CUDA_VISIBLE_DEVICES."""
+
+    bounds = (0.0, 64.0, "ray.num_gpus")
+    league_db: float = 0.0
+    learner: float = 0.0
+    actor_pool: float = 0.0
+    evaluator: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RaySection:
+    """[ray] in a profile with deploy.engine = "ray": the cluster and what each actor asks of it."""
+
+    address: str = ""
+    """The head's GCS, ip:port (`python -m deploy.cluster head` listens on 6379)."""
+    credentials: str = ""
+    """The folder `python -m deploy.cluster credentials` made: Ray's token and TLS pair, and the
+    Zenoh member certificate the services get through Ray (every node's address in both)."""
+    namespace: str = "pounce"
+    """Ray namespace of the run's actors (named `<run>.<service>`)."""
+    hub_port: int = 7447
+    """league_db's TLS router listens on <its node's address>:hub_port."""
+    num_cpus: RayCpus = RayCpus()
+    num_gpus: RayGpus = RayGpus()
+    db_resource: str = "pounce_league_db"
+    """A custom resource only the node with league_db's database volume declares: league_db's
+    actor asks for one, so Ray places it (and restarts it) there."""
+
+    def __post_init__(self):
+        if not 0 < self.hub_port < 65536:
+            raise ValueError("ray.hub_port must be a TCP port")
+        if not self.namespace or not self.db_resource:
+            raise ValueError("ray.namespace and ray.db_resource must not be empty")
+
+
+@dataclasses.dataclass(frozen=True)
 class HubEndpoint:
     """The one key of [league_db] the supervisor reads (the service's own class imports Zenoh)."""
 
@@ -164,15 +228,17 @@ class HubEndpoint:
 
 
 @dataclasses.dataclass(frozen=True)
-class PoolDevices:
-    """The one key of [actor_pool] the supervisor reads: the workers' cards."""
+class PoolView:
+    """The keys of [actor_pool] the deploy tools read: the workers' cards, and how many workers
+    the Ray engine starts as actors of their own."""
 
     devices: tuple[str, ...] = ()
+    workers: int = 1
 
 
 # What the supervisor reads of another owner's section: only these keys, with the same loader
 # (types coerced and checked); `check` validates the whole section with its owner's class.
-_VIEWS = {"league_db": HubEndpoint, "actor_pool": PoolDevices}
+_VIEWS = {"league_db": HubEndpoint, "actor_pool": PoolView}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,8 +250,22 @@ class DeploySections:
     zenoh: ZenohConfig = ZenohConfig()
     """The endpoints `deploy/status` and the supervisor's status line dial."""
     league_db: HubEndpoint = HubEndpoint()
-    actor_pool: PoolDevices = PoolDevices()
+    actor_pool: PoolView = PoolView()
+    ray: RaySection = RaySection()
     host: str = ""
+
+    def __post_init__(self):
+        if self.deploy.engine != "ray":
+            return
+        if not (self.ray.address and self.ray.credentials):
+            raise ValueError("deploy.engine = ray needs ray.address (the head, ip:6379) and ray.credentials")
+        # The bus is the cluster's there: TLS clients of the hub, whose address Ray tells them.
+        if self.zenoh != ZenohConfig():
+            raise ValueError("on the Ray engine the Zenoh settings come from the cluster "
+                             "(mutual TLS with ray.credentials' member pair): remove [zenoh]")
+        if self.league_db != HubEndpoint():
+            raise ValueError("on the Ray engine league_db's endpoint is its node's address and ray.hub_port: "
+                             "remove league_db.endpoint")
 
 
 def resolve(profile: str) -> pathlib.Path:
@@ -261,7 +341,7 @@ def dump_toml(mapping: dict) -> str:
 
 
 def load_deploy(mapping: dict, run: str | None = None, host: str | None = None) -> DeploySections:
-    sections = {k: mapping[k] for k in ("run", "deploy", "dashboard", "zenoh") if k in mapping}
+    sections = {k: mapping[k] for k in ("run", "deploy", "dashboard", "zenoh", "ray") if k in mapping}
     for name, view in _VIEWS.items():
         if isinstance(mapping.get(name), dict):
             keys = {f.name for f in dataclasses.fields(view)}
@@ -279,17 +359,18 @@ def run_dir(sections: DeploySections) -> pathlib.Path:
 
 def check(path: pathlib.Path) -> None:
     """Builds every section with its owner's config class; raises ConfigError on anything wrong."""
+    from deploy.manifest import ClusterSection
     from services.actor_pool.service import ActorPoolFile
     from services.common.zenoh_session import RouterFile
     from services.evaluator.service import EvaluatorFile
     from services.league_db.service import ServiceFile
     from services.learner.service import LearnerFile
 
-    # Every section any service reads, with the class that service reads it with, plus [deploy]
-    # and [dashboard] (its class lives in services/common, so nothing here imports the dashboard).
-    from deploy.manifest import ClusterSection
-
-    sections: dict[str, type] = {"deploy": DeployConfig, "dashboard": DashboardConfig, "cluster": ClusterSection}
+    # Every section any service reads, with the class that service reads it with, plus [deploy],
+    # [dashboard] (its class lives in services/common, so nothing here imports the dashboard),
+    # [cluster] (Kubernetes) and [ray] (the Ray engine).
+    sections: dict[str, type] = {"deploy": DeployConfig, "dashboard": DashboardConfig, "cluster": ClusterSection,
+                                 "ray": RaySection}
     for service_file in (ServiceFile, LearnerFile, ActorPoolFile, EvaluatorFile, RouterFile):
         sections.update(typing.get_type_hints(service_file))
     # made with real (not string) annotations, so the loader's type hints resolve
@@ -297,6 +378,7 @@ def check(path: pathlib.Path) -> None:
         "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
         frozen=True)
     load_toml(Profile, path)
+    load_deploy(tomllib.loads(pathlib.Path(path).read_text()))  # the rules across sections ([deploy] with [ray])
 
 
 def main(argv=None) -> int:

@@ -36,10 +36,34 @@ import time
 from typing import Any
 
 from deploy.mps import MpsDaemon, MpsError, control_binary
-from deploy.profile import ROOT, START_ORDER, DeploySections, dump_toml, load_deploy, read_profile, resolve, run_dir
+from deploy.profile import (
+    ROOT,
+    START_ORDER,
+    DeployConfig,
+    DeploySections,
+    dump_toml,
+    load_deploy,
+    read_profile,
+    resolve,
+    run_dir,
+)
 from services.common.config import ConfigError
 from services.common.files import write_atomic
 from services.common.progress import milestones
+
+
+def service_env(cfg: DeployConfig, name: str, base) -> dict[str, str]:
+    """A service process's environment on either engine: platform, compilation cache, memory
+    fraction, and POUNCE_PARENT_PID (it stops when this process, its parent, dies)."""
+    env = dict(base, PYTHONUNBUFFERED="1", POUNCE_PARENT_PID=str(os.getpid()))
+    # The dashboard only draws: it builds its MuJoCo model on the CPU and takes no card memory.
+    env["JAX_PLATFORMS"] = "cpu" if cfg.platform == "cpu" or name == "dashboard" else "cuda"
+    cache = pathlib.Path(cfg.compilation_cache)
+    env["JAX_COMPILATION_CACHE_DIR"] = str(cache if cache.is_absolute() else ROOT / cache)
+    fraction = cfg.memory_fraction.of(name)
+    if fraction:
+        env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = str(fraction)
+    return env
 
 
 def service_command(name: str, profile: pathlib.Path, run: str) -> list[str]:
@@ -94,14 +118,7 @@ class Supervisor:
     # --- processes ---
 
     def env_for(self, name: str) -> dict[str, str]:
-        env = dict(os.environ, PYTHONUNBUFFERED="1", POUNCE_PARENT_PID=str(os.getpid()))
-        # The dashboard only draws: it builds its MuJoCo model on the CPU and takes no card memory.
-        env["JAX_PLATFORMS"] = "cpu" if self.cfg.platform == "cpu" or name == "dashboard" else "cuda"
-        cache = pathlib.Path(self.cfg.compilation_cache)
-        env["JAX_COMPILATION_CACHE_DIR"] = str(cache if cache.is_absolute() else ROOT / cache)
-        fraction = self.cfg.memory_fraction.of(name)
-        if fraction:
-            env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = str(fraction)
+        env = service_env(self.cfg, name, os.environ)
         devices = self.cfg.devices.of(name)
         if devices:
             env["CUDA_VISIBLE_DEVICES"] = devices
@@ -377,6 +394,10 @@ def up(args) -> int:
     if check.returncode != 0:
         print(check.stderr.strip() or check.stdout.strip(), file=sys.stderr)
         return 2
+    if sections.deploy.engine == "ray":
+        from deploy import ray_league
+
+        return ray_league.up(args, profile, sections)
     problem = check_devices(sections)
     if problem:
         print(f"profile error: {problem}", file=sys.stderr)
@@ -421,6 +442,10 @@ STATUS_DEGRADED = 3  # the supervisor runs, but a service is down or backing off
 
 def status(args) -> int:
     _, sections = _sections(args)
+    if sections.deploy.engine == "ray":
+        from deploy import ray_league
+
+        return ray_league.status(args, sections)
     state = _read_run_file(run_dir(sections))
     if state is None:
         print(f"pounce: no run {sections.run.name!r} under {run_dir(sections)}", file=sys.stderr)
@@ -431,7 +456,13 @@ def status(args) -> int:
         s["uptime_s"] = round(time.time() - s["started"], 1) if s["alive"] else None
     state["supervisor_alive"] = up_now
     state["healthy"] = up_now and all(s["alive"] and s["state"] == "running" for s in state["services"].values())
-    state["counters"] = _service_counters(state) if up_now and not args.no_query else {}
+    state["counters"] = {}
+    if up_now and not args.no_query:
+        from services.common.config import load_sections
+        from services.common.zenoh_session import ZenohFile
+
+        state["counters"] = service_counters(state["run"], load_sections(ZenohFile, state["profile"]).zenoh,
+                                             state["endpoints"]["league_db"])
     # The exit status is a health check: 0 only when the run is up and every service runs.
     code = 0 if state["healthy"] else (STATUS_DEGRADED if up_now else STATUS_DOWN)
     if args.json:
@@ -449,20 +480,20 @@ def status(args) -> int:
     return code
 
 
-def _service_counters(state) -> dict[str, str]:
-    """A few live numbers per service from their status queryables (best effort, 2 s)."""
+def service_counters(run: str, zenoh_cfg, hub: str) -> dict[str, str]:
+    """A few live numbers per service from their status queryables (best effort, 2 s), asked
+    through the hub with `zenoh_cfg`'s credentials."""
     try:
         from services.common import keys
-        from services.common.config import load_sections
         from services.common.plumbing import query_status
-        from services.common.zenoh_session import ZenohFile, open_hub_client
+        from services.common.zenoh_session import open_hub_client
 
-        session = open_hub_client(load_sections(ZenohFile, state["profile"]).zenoh, state["endpoints"]["league_db"])
+        session = open_hub_client(zenoh_cfg, hub)
     except Exception:
         return {}
     try:
         out = {}
-        for s in query_status(session, keys.status_any(state["run"]), timeout_s=2.0):
+        for s in query_status(session, keys.status_any(run), timeout_s=2.0):
             c = s.get("counters", {})
             if s["service"] == "learner":
                 out[f"learner_{s['role']}"] = f"version {c.get('version')}, updates {c.get('updates')}"
@@ -478,6 +509,10 @@ def _service_counters(state) -> dict[str, str]:
 
 def down(args) -> int:
     _, sections = _sections(args)
+    if sections.deploy.engine == "ray":
+        from deploy import ray_league
+
+        return ray_league.down(args, sections)
     directory = run_dir(sections)
     state = _read_run_file(directory)
     if state is None:
@@ -508,10 +543,22 @@ def down(args) -> int:
     return 0
 
 
+def scale(args) -> int:
+    """The actor pool's size on the Ray engine (the embedded one restarts with a new profile)."""
+    profile, sections = _sections(args)
+    if sections.deploy.engine != "ray":
+        print("pounce: scale is the Ray engine's (deploy.engine = ray); on one machine, change "
+              "actor_pool.workers and run deploy/down then deploy/up", file=sys.stderr)
+        return 2
+    from deploy import ray_league
+
+    return ray_league.scale(args, profile, sections)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="deploy", description="start, watch and stop a pounce run")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, fn in (("up", up), ("status", status), ("down", down)):
+    for name, fn in (("up", up), ("status", status), ("down", down), ("scale", scale)):
         p = sub.add_parser(name)
         p.add_argument("--profile", default="local", help="local | gpu | multihost | a TOML file")
         p.add_argument("--run", help="run id (default: the profile's [run] name)")
@@ -520,6 +567,12 @@ def main(argv=None) -> int:
         if name == "up":
             p.add_argument("--detach", action="store_true", help="supervise in the background")
             p.add_argument("--services", help="comma-separated subset of the profile's services (this host's)")
+            p.add_argument("--attach", action="store_true", help="Ray engine: follow the league until Ctrl-C")
+        if name in ("up", "scale"):
+            p.add_argument("--timeout", type=float, default=600.0,
+                           help="Ray engine: seconds to wait for the services' actors to start")
+        if name == "scale":
+            p.add_argument("--workers", type=int, required=True, help="the actor pool's new number of workers")
         if name == "status":
             p.add_argument("--json", action="store_true")
             p.add_argument("--no-query", action="store_true", help="only the run file, no Zenoh queries")

@@ -279,7 +279,8 @@ def _add_viewing(sub) -> None:
 def _add_deploy(sub) -> None:
     for name, doc in (("up", "start a whole run from a profile (deploy/up)"),
                       ("status", "a run's services and health; exits 0 only when healthy (deploy/status)"),
-                      ("down", "stop a run (deploy/down)")):
+                      ("down", "stop a run (deploy/down)"),
+                      ("scale", "grow or shrink a Ray-engine run's actor pool (deploy/scale)")):
         sub.add_parser(name, help=doc, add_help=False)  # `main` hands these to deploy.supervisor as they are
 
 
@@ -361,11 +362,11 @@ def _run_from_repository(args) -> None:
     os.chdir(_repository_of(pathlib.Path(config) if config else None))
 
 
-DEPLOY_COMMANDS = ("up", "status", "down")
+DEPLOY_COMMANDS = ("up", "status", "down", "scale")
 
 
 def _deploy(argv: list[str]) -> int:
-    """`pounce up|status|down ...`: deploy/supervisor.py's own command line, run from the
+    """`pounce up|status|down|scale ...`: deploy/supervisor.py's own command line, run from the
     repository (a --profile file named relative to the caller is made absolute first)."""
     argv = list(argv)
     for i, arg in enumerate(argv[:-1]):

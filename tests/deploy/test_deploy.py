@@ -172,9 +172,9 @@ def answering(run, service):
 class ResultWriter(threading.Thread):
     """Reports uniquely-id'd results all through the faults and remembers which were acknowledged."""
 
-    def __init__(self, run, predator, prey):
+    def __init__(self, run, predator, prey, run_name=RUN):
         super().__init__(daemon=True)
-        self.client = LeagueClient(run.session, RUN, timeout_s=2.0)
+        self.client = LeagueClient(run.session, run_name, timeout_s=2.0)
         self.predator, self.prey = predator, prey
         self.acked: list[str] = []
         self.failed = 0

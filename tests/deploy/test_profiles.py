@@ -18,7 +18,7 @@ def check(target, *extra):
                           capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("name", ["local", "gpu", "multigpu", "multihost"])
+@pytest.mark.parametrize("name", ["local", "gpu", "multigpu", "multihost", "cluster"])
 def test_every_shipped_profile_validates(name):
     done = check(name)
     assert done.returncode == 0, done.stderr
@@ -41,6 +41,13 @@ def test_every_shipped_profile_validates(name):
     ('[env.reward.prey]\ncatch = 50.0\n', "env.reward.prey.'catch'"),
     ('[env]\nspawn_max_separation_m = 1.0\n', "spawn_max_separation_m 1.0 must be at least"),
     ('[env.arena]\nhalf_size_m = 0.5\n', "leaves no room"),
+    ('[deploy]\nengine = "swarm"\n', "deploy.engine must be one of embedded, ray"),
+    ('[deploy]\nengine = "ray"\n', "needs ray.address"),
+    ('[deploy]\nengine = "ray"\nservices = ["league_db", "dashboard"]\n[ray]\naddress = "10.0.0.1:6379"\ncredentials = "c"\n', "does not run on the Ray engine"),
+    ('[deploy]\nengine = "ray"\n[ray]\naddress = "10.0.0.1:6379"\ncredentials = "c"\n[zenoh]\nmode = "client"\n', "remove [zenoh]"),
+    ('[deploy]\nengine = "ray"\n[ray]\naddress = "10.0.0.1:6379"\ncredentials = "c"\n[league_db]\nendpoint = "tls/10.0.0.1:7447"\n', "remove league_db.endpoint"),
+    ('[ray]\nhub_port = 0\n', "ray.hub_port must be a TCP port"),
+    ('[ray.num_gpus]\nlearner = -1.0\n', "ray.num_gpus.learner must be in"),
 ])
 def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
     path = tmp_path / "p.toml"
@@ -197,3 +204,9 @@ def test_pounce_up_status_down_are_the_deploy_commands(tmp_path):
     listed = subprocess.run([sys.executable, "-m", "services.cli", "--help"], cwd=ROOT, capture_output=True, text=True,
                             timeout=60)
     assert all(name in listed.stdout for name in ("up", "status", "down", "export"))
+
+
+def test_scale_is_the_ray_engine_s(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "deploy.supervisor", "scale", "--profile", "local", "--workers", "2"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "scale is the Ray engine's" in done.stderr, done.stderr

@@ -4,8 +4,8 @@
     python -m deploy.certs runs/certs --name stranger     # one more certificate from the same CA
 
 Writes `ca.pem` / `ca.key` (once; reused when present) and `<name>.pem` / `<name>.key` whose
-common name is `<name>` (default `pounce-member`, what the multihost profile's
-`zenoh.acl_common_names` allows) and whose subjectAltName lists every host address a router
+common name is `<name>` (default `pounce-member`, what the hub router's `zenoh.acl_common_names`
+allows on a Ray cluster) and whose subjectAltName lists every host address a router
 listens on (TLS checks the name it dials) plus 127.0.0.1. Copy `ca.pem` and the member pair to
 every host; keep `ca.key` on the machine that makes certificates.
 """

@@ -98,13 +98,11 @@ def start_args(ip: str, num_cpus: float, resources: dict[str, float] | None = No
 
 def start(credentials: pathlib.Path, ip: str, num_cpus: float, resources=None, head: bool = False,
           address: str = "", prefix: tuple[str, ...] = (), object_store_mb: int | None = None,
-          timeout_s: float = 180.0, extra_env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+          timeout_s: float = 180.0) -> subprocess.CompletedProcess:
     """Runs `ray start` (under `prefix`, e.g. `ip netns exec NS`) with the credentials; the node's
-    daemons keep running after it returns. `extra_env`: Ray's own settings as RAY_<name>
-    variables (e.g. RAY_health_check_period_ms on the head)."""
+    daemons keep running after it returns."""
     return subprocess.run([*prefix, *start_args(ip, num_cpus, resources, head, address, object_store_mb)],
-                          env={**node_env(credentials), **(extra_env or {})}, capture_output=True, text=True,
-                          timeout=timeout_s)
+                          env=node_env(credentials), capture_output=True, text=True, timeout=timeout_s)
 
 
 def main(argv=None) -> int:

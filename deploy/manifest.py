@@ -3,9 +3,13 @@ section, with the cluster's door (deploy/cluster.py) built in.
 
     python -m deploy.manifest --profile cluster --credentials runs/cluster > pounce-cluster.yaml
 
-Renders three objects: a Secret with the credentials (the CA, the node certificate and key, the
-Ray token: the files `python -m deploy.cluster credentials` makes), a PersistentVolumeClaim for
-league_db's database folder, and the RayCluster. Its head carries league_db's custom resource
+Renders four objects: a Secret with the credentials (the files `python -m deploy.cluster
+credentials` makes: the CA, Ray's node pair and token, the Zenoh member pair), a
+PersistentVolumeClaim for league_db's database folder (mounted on the head at /var/lib/pounce:
+point league_db.db_url and blob_dir there), one ReadWriteMany claim for the run folder, mounted
+on every pod at /opt/pounce/runs (the learners' checkpoints, so a learner Ray restarts on
+another pod resumes; it needs a storage class that offers ReadWriteMany, e.g. NFS or CephFS),
+and the RayCluster. Its head carries league_db's custom resource
 (`pounce_league_db`), so league_db's actor lands where the volume is mounted; its worker group
 asks for GPUs. Every Ray container gets token authentication and mutual TLS from the Secret,
 and the head's dashboard listens on loopback. `python -m deploy.manifest --check FILE` validates
@@ -30,6 +34,7 @@ SCHEMA = pathlib.Path(__file__).resolve().parent / "kuberay" / "raycluster-v1.sc
 KUBERNETES_VERSION = "1.33"
 CREDENTIALS_MOUNT = "/etc/pounce/ray"
 DB_MOUNT = "/var/lib/pounce"
+RUNS_MOUNT = "/opt/pounce/runs"  # the image's checkout (Dockerfile) + runs/
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +50,11 @@ class ClusterSection:
     head_memory_gi: int = 16
     db_volume_gi: int = 20
     """league_db's volume (its database and blobs), mounted on the head only."""
+    runs_volume_gi: int = 50
+    """The run folder's volume, shared by every pod (ReadWriteMany)."""
+    runs_storage_class: str = ""
+    """The storage class of the run folder's claim ("": the cluster's default, which must offer
+    ReadWriteMany)."""
     gpu_workers: int = 1
     max_gpu_workers: int = 4
     gpus_per_worker: int = 1
@@ -56,7 +66,8 @@ class ClusterSection:
             raise ValueError(f"cluster.name must be a lowercase DNS label, got {self.name!r}")
         if not 0 <= self.gpu_workers <= self.max_gpu_workers:
             raise ValueError("cluster: need 0 <= gpu_workers <= max_gpu_workers")
-        if min(self.head_cpus, self.head_memory_gi, self.db_volume_gi, self.worker_cpus, self.worker_memory_gi) < 1:
+        if min(self.head_cpus, self.head_memory_gi, self.db_volume_gi, self.runs_volume_gi, self.worker_cpus,
+               self.worker_memory_gi) < 1:
             raise ValueError("cluster: cpus, memory and the volume must be >= 1")
 
 
@@ -67,10 +78,12 @@ def _secret(cfg: ClusterSection, credentials: pathlib.Path) -> dict:
             "metadata": {"name": f"{cfg.name}-credentials", "namespace": cfg.namespace}, "data": data}
 
 
-def _volume_claim(cfg: ClusterSection) -> dict:
+def _volume_claim(cfg: ClusterSection, suffix: str, size_gi: int, mode: str, storage_class: str = "") -> dict:
+    spec = {"accessModes": [mode], "resources": {"requests": {"storage": f"{size_gi}Gi"}}}
+    if storage_class:
+        spec["storageClassName"] = storage_class
     return {"apiVersion": "v1", "kind": "PersistentVolumeClaim",
-            "metadata": {"name": f"{cfg.name}-league-db", "namespace": cfg.namespace},
-            "spec": {"accessModes": ["ReadWriteOnce"], "resources": {"requests": {"storage": f"{cfg.db_volume_gi}Gi"}}}}
+            "metadata": {"name": f"{cfg.name}-{suffix}", "namespace": cfg.namespace}, "spec": spec}
 
 
 def _door_env() -> list[dict]:
@@ -91,22 +104,25 @@ def _container(cfg: ClusterSection, name: str, cpus: int, memory_gi: int, gpus: 
 
 def _ray_cluster(cfg: ClusterSection) -> dict:
     credentials = {"name": "credentials", "secret": {"secretName": f"{cfg.name}-credentials", "defaultMode": 0o400}}
+    runs = {"name": "runs", "persistentVolumeClaim": {"claimName": f"{cfg.name}-runs"}}
+    runs_mount = {"name": "runs", "mountPath": RUNS_MOUNT}
     head = {
         "rayStartParams": {"dashboard-host": "127.0.0.1", "num-cpus": str(cfg.head_cpus),
                            "resources": json.dumps(json.dumps({"pounce_league_db": 1}))},
         "template": {"spec": {
             "containers": [_container(cfg, "ray-head", cfg.head_cpus, cfg.head_memory_gi, 0,
-                                      [{"name": "league-db", "mountPath": DB_MOUNT}])],
-            "volumes": [credentials, {"name": "league-db",
-                                      "persistentVolumeClaim": {"claimName": f"{cfg.name}-league-db"}}]}},
+                                      [{"name": "league-db", "mountPath": DB_MOUNT}, runs_mount])],
+            "volumes": [credentials, runs, {"name": "league-db",
+                                            "persistentVolumeClaim": {"claimName": f"{cfg.name}-league-db"}}]}},
     }
     workers = {
         "groupName": "gpu", "replicas": cfg.gpu_workers, "minReplicas": cfg.gpu_workers,
         "maxReplicas": cfg.max_gpu_workers,
         "rayStartParams": {"num-cpus": str(cfg.worker_cpus), "num-gpus": str(cfg.gpus_per_worker)},
         "template": {"spec": {
-            "containers": [_container(cfg, "ray-worker", cfg.worker_cpus, cfg.worker_memory_gi, cfg.gpus_per_worker, [])],
-            "volumes": [credentials]}},
+            "containers": [_container(cfg, "ray-worker", cfg.worker_cpus, cfg.worker_memory_gi, cfg.gpus_per_worker,
+                                      [runs_mount])],
+            "volumes": [credentials, runs]}},
     }
     return {"apiVersion": "ray.io/v1", "kind": "RayCluster",
             "metadata": {"name": cfg.name, "namespace": cfg.namespace},
@@ -114,17 +130,14 @@ def _ray_cluster(cfg: ClusterSection) -> dict:
 
 
 def render(cfg: ClusterSection, credentials: pathlib.Path) -> list[dict]:
-    return [_secret(cfg, pathlib.Path(credentials)), _volume_claim(cfg), _ray_cluster(cfg)]
+    return [_secret(cfg, pathlib.Path(credentials)), _volume_claim(cfg, "league-db", cfg.db_volume_gi, "ReadWriteOnce"),
+            _volume_claim(cfg, "runs", cfg.runs_volume_gi, "ReadWriteMany", cfg.runs_storage_class), _ray_cluster(cfg)]
 
 
 def load_cluster(profile: pathlib.Path) -> ClusterSection:
-    import tomllib
+    from deploy.profile import read_profile  # the profile loader (deploy.profile imports this module lazily too)
 
-    try:
-        raw = tomllib.loads(profile.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{profile}: {err}") from err
-    return from_mapping(ClusterSection, raw.get("cluster", {}), where="cluster")
+    return from_mapping(ClusterSection, read_profile(profile).get("cluster", {}), where="cluster")
 
 
 def check(objects: list[dict]) -> list[str]:

@@ -16,7 +16,6 @@ import dataclasses
 import json
 import pathlib
 import sys
-import tempfile
 import tomllib
 import typing
 
@@ -32,7 +31,7 @@ from services.common.config import (
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PROFILES = ROOT / "deploy" / "profiles"
-SERVICES = ("league_db", "router", "learner_predator", "learner_prey", "actor_pool", "evaluator", "dashboard")
+SERVICES = ("league_db", "learner_predator", "learner_prey", "actor_pool", "evaluator", "dashboard")
 DEFAULT_SERVICES = ("league_db", "learner_predator", "learner_prey", "actor_pool", "evaluator")
 START_ORDER = {name: k for k, name in enumerate(SERVICES)}  # the hub first; stopped in reverse
 
@@ -64,7 +63,6 @@ class MemoryFractions(_PerKind):
 
     bounds = (0.0, 1.0, "memory_fraction")
     league_db: float = 0.0
-    router: float = 0.0
     learner: float = 0.0
     actor_pool: float = 0.0
     evaluator: float = 0.0
@@ -78,7 +76,6 @@ class Devices:
     learner.data_parallel (its PPO batch split over both cards)."""
 
     league_db: str = ""
-    router: str = ""
     learner: str = ""
     learner_predator: str = ""
     learner_prey: str = ""
@@ -98,7 +95,6 @@ class MpsThreads(_PerKind):
 
     bounds = (0, 100, "mps_thread_percentage")
     league_db: int = 0
-    router: int = 0
     learner: int = 0
     actor_pool: int = 0
     evaluator: int = 0
@@ -115,11 +111,11 @@ class DeployConfig:
     """embedded: our supervisor starts the services on this machine (one machine, no Ray);
     ray: each service is a Ray actor on the cluster at [ray].address (deploy/ray_league.py)."""
     services: tuple[str, ...] = DEFAULT_SERVICES
-    """What `deploy/up` starts on this host (the hub, league_db or router, always first)."""
+    """What `deploy/up` starts (the hub, league_db, always first)."""
     platform: str = "cpu"
     """cpu | gpu: JAX_PLATFORMS of every JAX process."""
     run_dir: str = "runs/{run}"
-    """Run file and logs (relative paths are under the repository; {host} is the --host name)."""
+    """Run file and logs (relative paths are under the repository)."""
     compilation_cache: str = ".jax_cache"
     """JAX's persistent compilation cache: restarts skip the compiles."""
     backoff_initial_s: float = 0.5
@@ -252,7 +248,6 @@ class DeploySections:
     league_db: HubEndpoint = HubEndpoint()
     actor_pool: PoolView = PoolView()
     ray: RaySection = RaySection()
-    host: str = ""
 
     def __post_init__(self):
         if self.deploy.engine != "ray":
@@ -282,32 +277,19 @@ def resolve(profile: str) -> pathlib.Path:
     return path.resolve()
 
 
-def read_profile(path: pathlib.Path, host: str | None = None) -> dict:
-    """The profile as a mapping; with [hosts.<name>] tables, `host`'s table merged over the rest
-    (a host table is a partial profile: its own services, router and Zenoh endpoints)."""
+RETIRED_HOSTS = ("[hosts.*] tables (one hand-started deploy/up per host) were retired: several machines "
+                 "run the league on a Ray cluster (deploy/profiles/cluster.toml, README)")
+
+
+def read_profile(path: pathlib.Path) -> dict:
+    """The profile as a mapping."""
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: {err}") from err
-    hosts = raw.pop("hosts", None)
-    if hosts is None:
-        if host:
-            raise ConfigError(f"{path} has no [hosts] tables, so --host {host} means nothing")
-        return raw
-    if not isinstance(hosts, dict) or not all(isinstance(v, dict) for v in hosts.values()):
-        raise ConfigError("hosts: expected tables [hosts.<name>]")
-    if not host:
-        raise ConfigError(f"{path} describes several hosts: pass --host, one of {', '.join(sorted(hosts))}")
-    if host not in hosts:
-        raise ConfigError(f"no host {host!r} in {path} (known: {', '.join(sorted(hosts))})")
-    return _merge(raw, hosts[host])
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
+    if "hosts" in raw:
+        raise ConfigError(RETIRED_HOSTS)
+    return raw
 
 
 def dump_toml(mapping: dict) -> str:
@@ -340,7 +322,7 @@ def dump_toml(mapping: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def load_deploy(mapping: dict, run: str | None = None, host: str | None = None) -> DeploySections:
+def load_deploy(mapping: dict, run: str | None = None) -> DeploySections:
     sections = {k: mapping[k] for k in ("run", "deploy", "dashboard", "zenoh", "ray") if k in mapping}
     for name, view in _VIEWS.items():
         if isinstance(mapping.get(name), dict):
@@ -348,20 +330,19 @@ def load_deploy(mapping: dict, run: str | None = None, host: str | None = None) 
             sections[name] = {k: v for k, v in mapping[name].items() if k in keys}
     if run:
         sections["run"] = {**sections.get("run", {}), "name": run}
-    out = from_mapping(DeploySections, sections)
-    return dataclasses.replace(out, host=host or "")
+    return from_mapping(DeploySections, sections)
 
 
 def run_dir(sections: DeploySections) -> pathlib.Path:
-    d = pathlib.Path(sections.deploy.run_dir.format(run=sections.run.name, host=sections.host or "local"))
+    d = pathlib.Path(sections.deploy.run_dir.format(run=sections.run.name))
     return d if d.is_absolute() else ROOT / d
 
 
 def check(path: pathlib.Path) -> None:
     """Builds every section with its owner's config class; raises ConfigError on anything wrong."""
+    mapping = read_profile(pathlib.Path(path))
     from deploy.manifest import ClusterSection
     from services.actor_pool.service import ActorPoolFile
-    from services.common.zenoh_session import RouterFile
     from services.evaluator.service import EvaluatorFile
     from services.league_db.service import ServiceFile
     from services.learner.service import LearnerFile
@@ -371,38 +352,27 @@ def check(path: pathlib.Path) -> None:
     # [cluster] (Kubernetes) and [ray] (the Ray engine).
     sections: dict[str, type] = {"deploy": DeployConfig, "dashboard": DashboardConfig, "cluster": ClusterSection,
                                  "ray": RaySection}
-    for service_file in (ServiceFile, LearnerFile, ActorPoolFile, EvaluatorFile, RouterFile):
+    for service_file in (ServiceFile, LearnerFile, ActorPoolFile, EvaluatorFile):
         sections.update(typing.get_type_hints(service_file))
     # made with real (not string) annotations, so the loader's type hints resolve
     Profile = dataclasses.make_dataclass(
         "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
         frozen=True)
     load_toml(Profile, path)
-    load_deploy(tomllib.loads(pathlib.Path(path).read_text()))  # the rules across sections ([deploy] with [ray])
+    load_deploy(mapping)  # the rules across sections ([deploy] with [ray])
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.profile", description="validate a run profile")
-    parser.add_argument("profile", help="local | gpu | multihost | a TOML file")
-    parser.add_argument("--host", help="for a profile with [hosts.<name>] tables: check this host's view")
+    parser.add_argument("profile", help="local | gpu | multigpu | cluster | a TOML file")
     args = parser.parse_args(argv)
-    host = args.host
     try:
         path = resolve(args.profile)
-        raw = tomllib.loads(path.read_text())
-        hosts = [args.host] if args.host else sorted(raw.get("hosts", {})) or [None]
-        for host in hosts:
-            mapping = read_profile(path, host)
-            with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
-                f.write(dump_toml(mapping))
-            try:
-                check(pathlib.Path(f.name))
-            finally:
-                pathlib.Path(f.name).unlink()
+        check(path)
     except (ConfigError, tomllib.TOMLDecodeError) as err:
-        print(f"profile error{f' (host {host})' if host else ''}: {err}", file=sys.stderr)
+        print(f"profile error: {err}", file=sys.stderr)
         return 2
-    print(f"profile {path}: ok" + (f" (hosts: {', '.join(h for h in hosts if h)})" if hosts != [None] else ""))
+    print(f"profile {path}: ok")
     return 0
 
 

@@ -41,7 +41,6 @@ from deploy.profile import (
     START_ORDER,
     DeployConfig,
     DeploySections,
-    dump_toml,
     load_deploy,
     read_profile,
     resolve,
@@ -70,8 +69,6 @@ def service_command(name: str, profile: pathlib.Path, run: str) -> list[str]:
     base = [sys.executable, "-m", "services.cli"]
     if name == "league_db":
         return [*base, "service", "league-db", "--config", str(profile)]
-    if name == "router":
-        return [*base, "service", "router", "--config", str(profile)]
     if name.startswith("learner_"):
         return [*base, "service", "learner", "--role", name.split("_", 1)[1], "--config", str(profile), "--run", run]
     if name == "actor_pool":
@@ -196,7 +193,7 @@ class Supervisor:
             self.say(f"MPS daemon up (pipe {self.mps.pipe_directory})")
         for m in self.managed.values():
             self.start(m)
-            if m.name in ("league_db", "router"):
+            if m.name == "league_db":
                 time.sleep(1.0)  # its listening socket, before the others dial it
         self.write_run_file("up")
         last_summary = next_rotation = time.monotonic()
@@ -342,18 +339,9 @@ def _alive(pid) -> bool:
 
 
 def _sections(args) -> tuple[pathlib.Path, DeploySections]:
-    """-> (the profile the services read, its deploy sections). For one host of a several-host
-    profile that is the host's merged view, written to <run_dir>/profile.toml."""
+    """-> (the profile the services read, its deploy sections)."""
     profile = resolve(args.profile)
-    mapping = read_profile(profile, args.host)
-    sections = load_deploy(mapping, args.run, args.host)
-    if args.host:
-        merged = run_dir(sections) / "profile.toml"
-        if args.command == "up":
-            merged.parent.mkdir(parents=True, exist_ok=True)
-            write_atomic(merged, dump_toml(mapping).encode())
-        profile = merged
-    return profile, sections
+    return profile, load_deploy(read_profile(profile), args.run)
 
 
 def visible_cards() -> int | None:
@@ -412,8 +400,6 @@ def up(args) -> int:
         directory.mkdir(parents=True, exist_ok=True)
         (directory / "logs").mkdir(exist_ok=True)
         cmd = [sys.executable, "-m", "deploy.supervisor", "up", "--profile", args.profile, "--run", sections.run.name]
-        if args.host:
-            cmd += ["--host", args.host]
         if args.services:
             cmd += ["--services", args.services]
         with open(directory / "logs" / "supervisor.log", "ab") as log:
@@ -560,13 +546,12 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     for name, fn in (("up", up), ("status", status), ("down", down), ("scale", scale)):
         p = sub.add_parser(name)
-        p.add_argument("--profile", default="local", help="local | gpu | multihost | a TOML file")
+        p.add_argument("--profile", default="local", help="local | gpu | multigpu | cluster | a TOML file")
         p.add_argument("--run", help="run id (default: the profile's [run] name)")
-        p.add_argument("--host", help="this host's name in a profile with [hosts.<name>] tables")
         p.set_defaults(handler=fn)
         if name == "up":
             p.add_argument("--detach", action="store_true", help="supervise in the background")
-            p.add_argument("--services", help="comma-separated subset of the profile's services (this host's)")
+            p.add_argument("--services", help="comma-separated subset of the profile's services")
             p.add_argument("--attach", action="store_true", help="Ray engine: follow the league until Ctrl-C")
         if name in ("up", "scale"):
             p.add_argument("--timeout", type=float, default=600.0,

@@ -129,12 +129,6 @@ def _service_evaluator(args) -> int:
     return service.main(args)
 
 
-def _service_router(args) -> int:
-    from services.common import zenoh_session
-
-    return zenoh_session.router_main(args)
-
-
 def _dashboard(args) -> int:
     from services.dashboard import app
 
@@ -251,9 +245,6 @@ def _add_services(sub) -> None:
     worker.add_argument("--run")
     worker.add_argument("--index", type=int, default=0)
     worker.set_defaults(handler=_service_actor_worker)
-    router = service_sub.add_parser("router", help="this host's Zenoh router (several hosts)")
-    _config_args(router, DEFAULT_PROFILE)
-    router.set_defaults(handler=_service_router)
     evaluator = service_sub.add_parser("evaluator", help="fills the win-rate matrix, rates, matchmakes")
     _config_args(evaluator, DEFAULT_PROFILE)
     evaluator.add_argument("--run")

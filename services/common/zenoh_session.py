@@ -1,15 +1,14 @@
 """The one place a Zenoh session is configured (loopback by default, multicast scouting off).
 
-On one machine the league_db process is the router (`mode = "router"`, listening on the hub
-endpoint) and every other process is a peer that connects to it. On several hosts each host runs
-a router (league_db on its host, `pounce service router` on the others), routers connect to each
-other, and every other process is a client of its host's router.
+The league_db process is the router (`mode = "router"`, listening on the hub endpoint). On one
+machine every other process is a peer that connects to it; on a Ray cluster every other process
+is a TLS client of it (deploy/ray_league.py tells them where it is).
 
-Credentials (several hosts): with `tls_root_ca`, `tls_certificate` and `tls_private_key` set,
-links are mutual TLS (`tls/host:port` endpoints): a process without a certificate from that CA
-cannot connect (a peer still *opens* its session, but nothing it publishes arrives). With
-`acl_common_names`, routers also enforce Zenoh access control: only certificates with one of
-those common names may publish, subscribe or query under `pounce/**`.
+Credentials: with `tls_root_ca`, `tls_certificate` and `tls_private_key` set, links are mutual
+TLS (`tls/host:port` endpoints): a process without a certificate from that CA cannot connect (a
+peer still *opens* its session, but nothing it publishes arrives). With `acl_common_names`, the
+router also enforces Zenoh access control: only certificates with one of those common names may
+publish, subscribe or query under `pounce/**`.
 """
 
 from __future__ import annotations
@@ -20,9 +19,7 @@ import json
 import zenoh
 
 # ZenohConfig lives in config.py (Zenoh-free, so the supervisor reads it too); services import it from here.
-from services.common.config import HUB_ENDPOINT, RunSection, ZenohConfig, command_overrides, load_sections
-
-
+from services.common.config import HUB_ENDPOINT, ZenohConfig
 
 _ACL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                  "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
@@ -72,48 +69,8 @@ def open_hub_client(cfg: ZenohConfig, hub_endpoint: str = HUB_ENDPOINT) -> zenoh
 
 
 @dataclasses.dataclass(frozen=True)
-class RouterSection:
-    """[router] of a host that has no league_db: its own router, linked to the others."""
-
-    listen: tuple[str, ...] = (HUB_ENDPOINT,)
-    connect: tuple[str, ...] = ()
-
-
-def serve_router(zenoh_cfg: ZenohConfig, router: RouterSection, stop) -> None:
-    """Runs a router session (credentials from `zenoh_cfg`) until `stop` is set."""
-    session = open_session(zenoh_cfg.as_router(router.listen, router.connect))
-    try:
-        while not stop.wait(0.5):
-            pass
-    finally:
-        session.close()
-
-
-@dataclasses.dataclass(frozen=True)
 class ZenohFile:
     """Just [zenoh] of a profile (tools that only talk: deploy/status)."""
 
     zenoh: ZenohConfig = ZenohConfig()
 
-
-@dataclasses.dataclass(frozen=True)
-class RouterFile:
-    run: RunSection = RunSection()
-    zenoh: ZenohConfig = ZenohConfig()
-    router: RouterSection = RouterSection()
-
-
-def router_main(args) -> int:
-    """`pounce service router --config FILE`: this host's router, until SIGTERM."""
-    import logging
-    import signal
-    import threading
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")
-    file = load_sections(RouterFile, args.config, command_overrides(args))
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    logging.info("router listening on %s, linked to %s", list(file.router.listen), list(file.router.connect))
-    serve_router(file.zenoh, file.router, stop)
-    return 0

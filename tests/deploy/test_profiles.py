@@ -18,7 +18,7 @@ def check(target, *extra):
                           capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("name", ["local", "gpu", "multigpu", "multihost", "cluster"])
+@pytest.mark.parametrize("name", ["local", "gpu", "multigpu", "cluster"])
 def test_every_shipped_profile_validates(name):
     done = check(name)
     assert done.returncode == 0, done.stderr
@@ -56,17 +56,15 @@ def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
     assert done.returncode == 2 and message in done.stderr, done.stderr
 
 
-def test_host_tables_merge_and_a_missing_host_is_explained():
-    path = resolve("multihost")
-    with pytest.raises(ConfigError, match="pass --host"):
+def test_retired_host_tables_point_to_the_ray_cluster_and_the_toml_writer_round_trips(tmp_path):
+    path = tmp_path / "old.toml"
+    path.write_text('[run]\nname = "x"\n[hosts.hub.deploy]\nservices = ["league_db"]\n')
+    with pytest.raises(ConfigError, match="retired: several machines run the league on a Ray cluster"):
         read_profile(path)
-    with pytest.raises(ConfigError, match="no host 'nowhere'"):
-        read_profile(path, "nowhere")
-    learners = read_profile(path, "learners")
-    assert learners["deploy"]["services"] == ["router", "learner_predator", "learner_prey"]
-    assert learners["zenoh"]["connect"] == ["tls/10.0.0.2:7447"]
-    assert learners["zenoh"]["tls_root_ca"] == "deploy/certs/ca.pem"  # shared sections stay
-    assert tomllib.loads(dump_toml(learners)) == learners
+    done = check(path)
+    assert done.returncode == 2 and "deploy/profiles/cluster.toml" in done.stderr, done.stderr
+    cluster = read_profile(resolve("cluster"))
+    assert tomllib.loads(dump_toml(cluster)) == cluster
 
 
 def test_card_placement_is_checked_against_the_host():

@@ -31,9 +31,8 @@ from tests.league_db.conftest import ROOT
 
 RUN = "rl"
 NODE_CPUS = 4  # logical: each node could hold the whole league, so a lost node's actors fit elsewhere
-# The head notices a dead node within ~3 s instead of Ray's default ~15 s.
-FAST_HEALTH = {"RAY_health_check_period_ms": "1000", "RAY_health_check_timeout_ms": "1000",
-               "RAY_health_check_failure_threshold": "3"}
+# Ray's own health checks (a dead node is noticed in ~15 s): faster ones declared a busy head dead
+# on 2 cores.
 
 
 def in_ns(ns, *cmd, timeout=600):
@@ -101,8 +100,7 @@ minibatches = 4
             head = host == "hub"
             done = cluster.start(self.creds, self.net.ips[host], NODE_CPUS, {"pounce_league_db": 1} if head else None,
                                  head=head, address="" if head else self.head,
-                                 prefix=("ip", "netns", "exec", self.net.names[host]), object_store_mb=100,
-                                 extra_env=FAST_HEALTH if head else None)
+                                 prefix=("ip", "netns", "exec", self.net.names[host]), object_store_mb=100)
             self.started.append(host)
             assert done.returncode == 0, done.stderr[-3000:] + done.stdout[-2000:]
 
@@ -111,9 +109,13 @@ minibatches = 4
         return in_ns(self.net.names["hub"], sys.executable, "-m", "deploy.supervisor", command,
                      "--profile", str(self.profile), *args, timeout=timeout)
 
-    def status(self):
+    def status(self, must=True):
+        """deploy/status --json -> (its JSON, exit code); (None, code) when it printed nothing
+        and `must` is off (a driver may fail to connect while the cluster loses a node)."""
         done = self.deploy("status", "--json", "--no-query", timeout=120)
-        assert done.stdout.strip(), done.stderr[-2000:]
+        if not done.stdout.strip():
+            assert not must, done.stderr[-2000:]
+            return None, done.returncode
         return json.loads(done.stdout), done.returncode  # Ray's own messages go to stderr
 
     def logs(self):
@@ -168,8 +170,10 @@ def league(tmp_path_factory):
         yield c
         c.session.close()
     finally:
-        c.deploy("down", timeout=300)
-        c.close()
+        try:
+            c.deploy("down", timeout=300)
+        finally:
+            c.close()
 
 
 def _pounce_processes():
@@ -209,10 +213,44 @@ def test_the_league_comes_up_on_the_cluster_and_plays(league):
             if {int(p) for p in re.findall(r"pid=(\d+)", line)} & pids:
                 addr = line.split()[3]
                 assert addr.startswith("127.0.0.1:") or addr == c.hub.split("/")[1], (host, line)
-    # A client with a certificate from the same CA but another name gets nothing.
+
+
+def _delivered(c, sender_cfg, key):
+    """Did a put from a session with `sender_cfg` reach a credentialed subscriber on `key`?"""
+    got = []
+    sub = c.session.declare_subscriber(key, lambda s: got.append(1) if s.payload.to_bytes() == b"intruder" else None)
+    try:
+        try:
+            sender = open_session(sender_cfg)
+        except Exception:
+            return False  # could not even connect
+        try:
+            time.sleep(1.0)
+            for _ in range(5):
+                sender.put(key, b"intruder")
+                time.sleep(0.2)
+            time.sleep(1.0)
+        finally:
+            sender.close()
+        return bool(got)
+    finally:
+        sub.undeclare()
+
+
+def test_a_process_without_the_member_certificate_gets_nothing_from_the_hub(league):
+    """Refusal tested by delivery and by queries: with mutual TLS a peer without a certificate
+    still opens its session, so only what arrives tells."""
+    c = league
+    key = keys.traj(RUN, "predator", "intruder")
+    assert _delivered(c, c.member(), key)  # the control: a member's put arrives
+    plain = c.hub.replace("tls/", "tcp/")
+    assert not _delivered(c, ZenohConfig(mode="peer", connect=(c.hub,), listen=("tcp/127.0.0.1:0",)), key)
+    assert not _delivered(c, ZenohConfig(mode="client", connect=(plain,)), key)
     stranger = ZenohConfig(mode="client", connect=(c.hub,), tls_root_ca=str(c.creds / "ca.pem"),
                            tls_certificate=c.stranger["certificate"], tls_private_key=c.stranger["private_key"])
-    session = open_session(stranger)
+    assert not _delivered(c, stranger, key)
+    assert not _delivered(c, stranger, keys.params(RUN, "predator"))
+    session = open_session(stranger)  # same CA, another name: the hub's access control refuses it
     try:
         with pytest.raises(LeagueUnavailable):
             LeagueClient(session, RUN, timeout_s=3).checkpoints()
@@ -281,7 +319,9 @@ def test_a_lost_node_s_services_come_back_elsewhere_and_nothing_is_lost(league):
         expected = [("learner", "predator"), ("learner", "prey"), ("actor", None), ("evaluator", None)]
 
         def back():
-            state, code = c.status()
+            state, code = c.status(must=False)
+            if state is None:
+                return None
             nodes = {s["node"] for s in state["services"]}
             return code == 0 and c.net.ips[victim] not in nodes and _serving(c, expected) and state
         state = _wait(back, 600, f"the services of the {victim} node ({lost}) elsewhere", c)

@@ -61,6 +61,7 @@ services = ["league_db", "learner_predator", "learner_prey", "actor_pool", "eval
 run_dir = "{tmp}/run"
 stable_after_s = 5.0
 backoff_max_s = 1.0
+status_every_s = 3.0
 stop_timeout_s = 20.0
 [ray]
 address = "{self.head}"
@@ -257,6 +258,29 @@ def test_a_process_without_the_member_certificate_gets_nothing_from_the_hub(leag
         assert query_status(session, keys.status_any(RUN), timeout_s=2.0) == []
     finally:
         session.close()
+
+
+def test_status_shows_live_counters_and_attach_follows_until_ctrl_c(league):
+    c = league
+    done = c.deploy("status", timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr[-2000:]
+    rows = {line.split()[0]: line for line in done.stdout.splitlines()[2:]}
+    assert "version" in rows["learner_predator"] and "rollouts" in rows["actor_worker_0"], done.stdout
+    attached = subprocess.Popen(["ip", "netns", "exec", c.net.names["hub"], sys.executable, "-m", "deploy.supervisor",
+                                 "up", "--profile", str(c.profile), "--attach"], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+    lines = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not any("league_db:running@" in line for line in lines):
+            lines.append(attached.stdout.readline())
+        attached.send_signal(signal.SIGINT)
+        out, _ = attached.communicate(timeout=60)
+    finally:
+        attached.kill()
+    assert attached.returncode == 0 and "detached" in out, lines + [out]
+    assert any("learner_prey:running@" in line for line in lines), lines
+    assert c.status()[1] == 0  # detaching leaves the league running
 
 
 def test_the_actor_pool_grows_and_shrinks_and_nothing_else_restarts(league):

@@ -29,30 +29,10 @@ RUN = "e2e"
 SERVICES = ("league_db", "learner_predator", "learner_prey", "actor_pool", "evaluator")
 
 
-class Run:
-    def __init__(self, tmp: pathlib.Path):
-        self.tmp = tmp
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.endpoint = endpoint
-        text = (ROOT / "deploy/profiles/local.toml").read_text()
-        raw = tomllib.loads(text)
-        assert set(raw) >= {"run", "deploy", "league_db", "zenoh", "learner", "actor_pool", "evaluator"}
-        self.profile = tmp / "profile.toml"
-        self.profile.write_text(f"""
-[run]
-name = "{RUN}"
-[deploy]
-services = {json.dumps(list(SERVICES))}
-run_dir = "{tmp}/run"
-backoff_initial_s = 0.5
-backoff_max_s = 2.0
-status_every_s = 15.0
-[league_db]
-db_url = "sqlite:///{tmp}/league.sqlite"
-blob_dir = "{tmp}/blobs"
-endpoint = "{endpoint}"
-[zenoh]
-connect = ["{endpoint}"]
+def tiny_league(tmp: pathlib.Path) -> str:
+    """The league's sections at test size (4 envs, horizon 8, a checkpoint every 2 updates), its
+    files under `tmp`: shared by the deploy tests of both engines."""
+    return f"""
 [env]
 terrain = "flat"
 obs = "privileged"
@@ -78,7 +58,34 @@ recordings_dir = "{tmp}/recordings"
 refresh_s = 1.0
 [ppo]
 minibatches = 4
-""")
+"""
+
+
+class Run:
+    def __init__(self, tmp: pathlib.Path):
+        self.tmp = tmp
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.endpoint = endpoint
+        text = (ROOT / "deploy/profiles/local.toml").read_text()
+        raw = tomllib.loads(text)
+        assert set(raw) >= {"run", "deploy", "league_db", "zenoh", "learner", "actor_pool", "evaluator"}
+        self.profile = tmp / "profile.toml"
+        self.profile.write_text(f"""
+[run]
+name = "{RUN}"
+[deploy]
+services = {json.dumps(list(SERVICES))}
+run_dir = "{tmp}/run"
+backoff_initial_s = 0.5
+backoff_max_s = 2.0
+status_every_s = 15.0
+[league_db]
+db_url = "sqlite:///{tmp}/league.sqlite"
+blob_dir = "{tmp}/blobs"
+endpoint = "{endpoint}"
+[zenoh]
+connect = ["{endpoint}"]
+""" + tiny_league(tmp))
 
     def deploy(self, command, *args, timeout=300):
         return subprocess.run([str(ROOT / "deploy" / command), "--profile", str(self.profile), *args], cwd=ROOT,

@@ -26,7 +26,7 @@ from services.common.league_client import LeagueClient, LeagueError, LeagueUnava
 from services.common.plumbing import query_status
 from services.common.zenoh_session import ZenohConfig, open_session
 from tests.deploy.netns import Namespaces
-from tests.deploy.test_deploy import ResultWriter
+from tests.deploy.test_deploy import ResultWriter, tiny_league
 from tests.league_db.conftest import ROOT
 
 RUN = "rl"
@@ -69,32 +69,7 @@ credentials = "{self.creds}"
 [league_db]
 db_url = "sqlite:///{tmp}/league.sqlite"
 blob_dir = "{tmp}/blobs"
-[env]
-terrain = "flat"
-obs = "privileged"
-[learner]
-checkpoint_every = 2
-checkpoint_dir = "{tmp}/learner_{{role}}"
-max_truncated = 8
-max_policy_lag = 8
-[actor_pool]
-workers = 1
-num_envs = 4
-horizon = 8
-max_truncated = 8
-assignment_rollouts = 4
-match_retry_s = 2.0
-[evaluator]
-cells_per_round = 2
-episodes_per_cell = 2
-steps_per_check = 25
-state_dir = "{tmp}/evaluator"
-recordings_dir = "{tmp}/recordings"
-[matchmaking]
-refresh_s = 1.0
-[ppo]
-minibatches = 4
-""")
+""" + tiny_league(tmp))
 
     def start_nodes(self):
         for host in ("hub", "learner", "actor"):

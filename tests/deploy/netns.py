@@ -1,6 +1,9 @@
 """Network namespaces joined by a bridge: several hosts on one machine (needs root and `ip netns`)."""
 
+import os
+import signal
 import subprocess
+import time
 import uuid
 
 
@@ -36,6 +39,29 @@ class Namespaces:
             sh("ip", "netns", "exec", ns, "ip", "addr", "add", f"{self.ips[host]}/24", "dev", inside)
             sh("ip", "netns", "exec", ns, "ip", "link", "set", inside, "up")
             sh("ip", "netns", "exec", ns, "ip", "link", "set", "lo", "up")
+
+    def pids(self, host: str) -> list[int]:
+        """Every process in `host`'s namespace."""
+        done = subprocess.run(["ip", "netns", "pids", self.names[host]], capture_output=True, text=True)
+        return [int(p) for p in done.stdout.split()]
+
+    def kill(self, host: str, sig: int = signal.SIGKILL, grace_s: float = 0.0) -> list[int]:
+        """Signals every process of `host`'s namespace (SIGTERM first when `grace_s`): one node
+        of a cluster, and no process of another test's nodes. (`ray stop` would find every Ray
+        process of the machine, the other namespaces' included, by name.)"""
+        victims = self.pids(host)
+        for s in ([signal.SIGTERM] if grace_s else []) + [sig]:
+            for pid in victims:
+                try:
+                    os.kill(pid, s)
+                except ProcessLookupError:
+                    pass
+            if s == signal.SIGTERM:
+                deadline = time.monotonic() + grace_s
+                while time.monotonic() < deadline and self.pids(host):
+                    time.sleep(0.2)
+                victims = self.pids(host)
+        return victims
 
     def close(self):
         for ns in self.names.values():

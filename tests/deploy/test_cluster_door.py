@@ -42,18 +42,16 @@ def door(tmp_path_factory):
     hub, member, intruder = (net.names[h] for h in ("hub", "learner", "actor"))
     # The namespaces share the file system, so the nodes share Ray's session folder, as the
     # nodes of Ray's own one-machine test clusters do.
-    started = []
     try:
         for ns, ip, extra in ((hub, net.ips["hub"], {"head": True}),
                               (member, net.ips["learner"], {"address": f"{net.ips['hub']}:{cluster.GCS_PORT}"})):
             done = cluster.start(creds, ip, 1, {"pounce_league_db": 1} if extra.get("head") else None,
                                  prefix=("ip", "netns", "exec", ns), object_store_mb=100, **extra)
-            started.append(ns)
             assert done.returncode == 0, done.stderr[-3000:] + done.stdout[-2000:]
         yield {"net": net, "creds": creds, "tmp": tmp, "hub": hub, "member": member, "intruder": intruder}
     finally:
-        for ns in started:
-            in_ns(ns, cluster._ray(), "stop", "--force", env=cluster.node_env(creds), timeout=60)
+        for host in net.names:
+            net.kill(host, grace_s=10.0)  # this test's nodes only (another test's cluster may run beside)
         net.close()
 
 

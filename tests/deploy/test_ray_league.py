@@ -105,7 +105,7 @@ blob_dir = "{tmp}/blobs"
 
     def close(self):
         for host in self.started:
-            in_ns(self.net.names[host], cluster._ray(), "stop", "--force", timeout=120)
+            self.net.kill(host, grace_s=10.0)  # this test's nodes only (not `ray stop`: see netns.kill)
         self.net.close()
 
 
@@ -305,15 +305,9 @@ def test_a_lost_node_s_services_come_back_elsewhere_and_nothing_is_lost(league):
     writer.start()
     try:
         time.sleep(2.0)
-        pids = [int(p) for p in subprocess.run(["ip", "netns", "pids", c.net.names[victim]], capture_output=True,
-                                               text=True).stdout.split()]
-        assert pids
+        assert c.net.pids(victim)
         t0 = time.monotonic()
-        for pid in pids:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        c.net.kill(victim)
         c.started.remove(victim)
         expected = [("learner", "predator"), ("learner", "prey"), ("actor", None), ("evaluator", None)]
 

@@ -257,17 +257,18 @@ def _start(ray, sections: DeploySections, profile: pathlib.Path, names: list[str
     text = profile.read_text()
     existing = _existing(ray, sections)
     handles = {}
-    for name in names:
-        if name in existing:
-            continue
-        handles[name] = cls.options(**_options(sections, name)).remote(name, text, sections.run.name)
-        if name == "league_db":  # the hub first: every other actor asks it for its endpoint
-            hub = ray.get(handles[name].endpoint.remote(), timeout=timeout_s)
-            _say(sections, f"league_db serving on {hub}")
     try:
+        for name in names:
+            if name in existing:
+                continue
+            handles[name] = cls.options(**_options(sections, name)).remote(name, text, sections.run.name)
+            if name == "league_db":  # the hub first: every other actor asks it for its endpoint
+                hub = ray.get(handles[name].endpoint.remote(), timeout=timeout_s)
+                _say(sections, f"league_db serving on {hub}")
         states = dict(zip(handles, ray.get([h.status.remote() for h in handles.values()], timeout=timeout_s)))
-    except ray.exceptions.RayError as err:
-        print(f"pounce: a service did not start on the cluster: {err}", file=sys.stderr)
+    except (ray.exceptions.RayError, TimeoutError) as err:
+        print(f"pounce: a service did not start on the cluster (deploy/status shows which; deploy/down "
+              f"removes what did): {err}", file=sys.stderr)
         return 1
     for name, s in states.items():
         _say(sections, f"{name} started on {s['node']} (pid {s['pid']}); log {s['log']}")

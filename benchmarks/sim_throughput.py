@@ -10,6 +10,8 @@ after a warm-up call that compiles.
     python benchmarks/sim_throughput.py --terrains flat constrained    # + ratio to flat per B
     python benchmarks/sim_throughput.py --obs privileged partial_vision full_vision
     python benchmarks/sim_throughput.py --obs privileged full_vision full_vision:bfloat16 full_vision:lidar_only
+    python benchmarks/sim_throughput.py --impl jax warp --batch-sizes 4096 16384 65536   # + warp / jax per row
+    python benchmarks/sim_throughput.py --impl jax warp warp:warp_staged warp:jax          # Warp's graph modes
 
 A vision row steps the env with its LiDAR (10 x 360 rays per agent) and runs the estimator
 forward for both roles every step (what acting costs beyond the policy MLP); its `vs base`
@@ -23,6 +25,11 @@ LiDAR but skips the estimator forward, which splits a vision row's overhead into
 
 The constrained family runs at difficulty 1 (every slot live: the tallest walls, all clutter);
 its raw baseline steps the same per-env models (the layout written into the terrain geoms).
+
+`--impl jax warp` measures each row on MJX's JAX implementation and on MuJoCo Warp through MJX
+(`[env] impl`; needs warp-lang), raw baseline included, and adds the `vs jax` column: the warp
+row's env-steps/s over the jax row's at the same B, terrain and obs. `warp:MODE` sets
+`[env.warp] graph_mode` (who captures each Warp call's CUDA graph).
 
 Prints one table row per batch size, as soon as it is measured.
 """
@@ -131,13 +138,24 @@ def parse_variant(label: str) -> tuple[str, str | None]:
     return obs, suffix or None
 
 
+def impl_override(label: str) -> dict:
+    """make_env's overrides for an --impl label: 'jax', 'warp' or 'warp:GRAPH_MODE'."""
+    from sim.game_config import WARP_GRAPH_MODES, WarpConfig
+
+    impl, _, mode = label.partition(":")
+    if impl not in ("jax", "warp") or (mode and (impl == "jax" or mode not in WARP_GRAPH_MODES)):
+        raise SystemExit(f"--impl {label!r}: jax, warp or warp:MODE with MODE one of {WARP_GRAPH_MODES}")
+    return {"impl": impl, "warp": WarpConfig(graph_mode=mode or "auto")}
+
+
 def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", obs: str = "privileged",
-            raw_rate: float | None = None):
+            raw_rate: float | None = None, impl: str = "jax"):
     from sim.networks import networks_for, policy_params
 
     label, (obs, suffix) = obs, parse_variant(obs)
     extra = point_dtype_override(suffix) if suffix in ("float32", "bfloat16") else {}
-    env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0, **extra)
+    env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0,
+                   **impl_override(impl), **extra)
     networks = networks_for(env)
     params = policy_params(networks.init(jax.random.PRNGKey(2)))
     state = env.reset(jax.random.PRNGKey(0))
@@ -195,6 +213,7 @@ def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", 
     return {
         "batch_size": batch_size,
         "terrain": terrain,
+        "impl": impl,
         "obs": label,
         "raw_steps_per_s": steps / raw_s,
         "env_steps_per_s": steps / env_s,
@@ -209,6 +228,8 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--terrains", nargs="+", default=["flat"], help="terrain families, e.g. flat constrained")
     parser.add_argument("--obs", nargs="+", default=["privileged"], help="observation variants")
+    parser.add_argument("--impl", nargs="+", default=["jax"],
+                        help="MJX implementations to measure each row on ([env] impl): jax, warp, warp:GRAPH_MODE")
     parser.add_argument("--estimator-dtypes", nargs="*", default=["float32", "bfloat16"],
                         help="PointNet compute dtypes for the estimator-alone rows (vision runs only)")
     parser.add_argument("--estimator-inputs", nargs="*", default=["scan"], choices=["scan", "points"],
@@ -218,6 +239,13 @@ def main(argv=None):
     args = parser.parse_args(argv)
     for label in args.obs:
         parse_variant(label)  # a bad suffix fails before anything compiles
+    for label in args.impl:
+        impl_override(label)  # a bad label fails before anything compiles
+    if any(label != "jax" for label in args.impl):
+        from sim import warp_backend
+
+        if not warp_backend.available():
+            raise SystemExit(warp_backend.MISSING)
 
     import mujoco
 
@@ -233,29 +261,37 @@ def main(argv=None):
         "horizon": args.horizon,
     }
     print(json.dumps(header), flush=True)
-    print(f"{'terrain':>12} {'obs':>24} {'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} {'overhead':>9} "
-          f"{'vs flat':>8} {'vs base':>8}", flush=True)
+    print(f"{'terrain':>12} {'impl':>19} {'obs':>24} {'B':>6} {'raw mjx.step/s':>15} {'env steps/s':>12} "
+          f"{'overhead':>9} {'vs flat':>8} {'vs base':>8} {'vs jax':>7}", flush=True)
     rows = []
     for b in args.batch_sizes:
-        flat_rate = None
+        flat_rate = {}
         for terrain in args.terrains:
-            base_rate = raw_rate = None
-            for obs in args.obs:
-                row = measure(b, args.horizon, args.repeats, terrain=terrain, obs=obs, raw_rate=raw_rate)
-                raw_rate = row["raw_steps_per_s"]
-                if obs == args.obs[0]:
-                    base_rate = row["env_steps_per_s"]
-                    if terrain == "flat":
-                        flat_rate = row["env_steps_per_s"]
-                row["vs_flat"] = row["env_steps_per_s"] / flat_rate if flat_rate and obs == args.obs[0] else None
-                row["vs_base"] = row["env_steps_per_s"] / base_rate
-                rows.append(row)
-                ratio = f"{row['vs_flat']:8.2f}" if row["vs_flat"] else f"{'-':>8}"
-                print(
-                    f"{terrain:>12} {obs:>24} {b:6d} {row['raw_steps_per_s']:15.0f} {row['env_steps_per_s']:12.0f} "
-                    f"{row['overhead']:9.1%} {ratio} {row['vs_base']:8.2f}",
-                    flush=True,
-                )
+            jax_rate = {}
+            for impl in args.impl:
+                base_rate = raw_rate = None
+                for obs in args.obs:
+                    row = measure(b, args.horizon, args.repeats, terrain=terrain, obs=obs, raw_rate=raw_rate,
+                                  impl=impl)
+                    raw_rate = row["raw_steps_per_s"]
+                    if obs == args.obs[0]:
+                        base_rate = row["env_steps_per_s"]
+                        if terrain == "flat":
+                            flat_rate[impl] = row["env_steps_per_s"]
+                    if impl == "jax":
+                        jax_rate[obs] = row["env_steps_per_s"]
+                    first = obs == args.obs[0]
+                    row["vs_flat"] = row["env_steps_per_s"] / flat_rate[impl] if impl in flat_rate and first else None
+                    row["vs_base"] = row["env_steps_per_s"] / base_rate
+                    row["vs_jax"] = row["env_steps_per_s"] / jax_rate[obs] if impl != "jax" and obs in jax_rate else None
+                    rows.append(row)
+                    ratio = f"{row['vs_flat']:8.2f}" if row["vs_flat"] else f"{'-':>8}"
+                    vs_jax = f"{row['vs_jax']:7.2f}" if row["vs_jax"] else f"{'-':>7}"
+                    print(
+                        f"{terrain:>12} {impl:>19} {obs:>24} {b:6d} {row['raw_steps_per_s']:15.0f} "
+                        f"{row['env_steps_per_s']:12.0f} {row['overhead']:9.1%} {ratio} {row['vs_base']:8.2f} {vs_jax}",
+                        flush=True,
+                    )
             if any(o != "privileged" for o in args.obs):
                 rays = measure_lidar(b, args.repeats, terrain)
                 rows.append({"batch_size": b, "terrain": terrain, "lidar_rays_per_s": rays})

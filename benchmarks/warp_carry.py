@@ -95,7 +95,7 @@ def pack(args) -> int:
         folder.mkdir()
         (folder / f"part{k}.xz").write_bytes(chunk)
         (folder / "manifest.json").write_text(json.dumps(manifest, indent=1))
-        if k == 1:
+        if k == len(chunks):  # the smallest part: the first leaves room for the sim's own wheels (.whl_sim)
             shutil.copy(mujoco_warp, folder / mujoco_warp.name)
         total = sum(p.stat().st_size for p in folder.iterdir())
         print(f"{folder.name}: {total / 1e6:.1f} MB (carry it with one call)")

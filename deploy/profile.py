@@ -358,8 +358,13 @@ def check(path: pathlib.Path) -> None:
     Profile = dataclasses.make_dataclass(
         "Profile", [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
         frozen=True)
-    load_toml(Profile, path)
-    load_deploy(mapping)  # the rules across sections ([deploy] with [ray])
+    profile = load_toml(Profile, path)
+    sections = load_deploy(mapping)  # the rules across sections ([deploy] with [ray])
+    if profile.env.impl == "warp" and sections.deploy.engine == "embedded":
+        # Here, where the services will run; a Ray node's image is checked by its services at start.
+        problem = profile.env.impl_problem(sections.deploy.platform)
+        if problem:
+            raise ConfigError(f"[env] {problem}")
 
 
 def main(argv=None) -> int:

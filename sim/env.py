@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sim import estimator, geometry, lidar, observations, rewards
+from sim import estimator, geometry, lidar, observations, rewards, warp_backend
 from sim.actuators import JointDrive
-from sim.game_config import ActuatorConfig, check_game
+from sim.game_config import ActuatorConfig, WarpConfig, check_game
 from sim.mjx_import import mjx
 from sim.mjx_import import support as mjx_support
 from sim.outcome import PRIORITY, TERMINATED, TRUNCATED, Outcome
@@ -97,6 +97,11 @@ class EnvConfig:
     in the env state (info["memory"]) and is zeroed at every auto-reset."""
     reward: rewards.RewardConfig = rewards.RewardConfig()
     """[env.reward]: instinct parameters and every term's weight, per role (sim/game_config.py)."""
+    impl: str = "jax"
+    """How MJX steps the physics: "jax" (its JAX implementation) or "warp" (MuJoCo Warp through
+    MJX; needs warp-lang, the `warp` extra). The same game either way (not in sim_version)."""
+    warp: WarpConfig = WarpConfig()
+    """[env.warp]: MuJoCo Warp's contact and constraint buffer sizes (impl = "warp" only)."""
 
     def __post_init__(self):
         check_game(self)
@@ -194,7 +199,11 @@ class PredatorPreyEnv:
             config.arena, self.terrain.box_slots, getattr(self.terrain, "max_geom_pairs", -1)
         )
         self.terrain.bind(self.mj_model)
-        self.model = mjx.put_model(self.mj_model)
+        if config.impl == "warp":
+            warp_backend.require()
+            self.model = warp_backend.put_model(self.mj_model, config.warp.graph_mode)
+        else:
+            self.model = mjx.put_model(self.mj_model)
         self.ctrl_dt_s = float(self.mj_model.opt.timestep) * config.substeps
         self.actor_slots = observations.variant_slots(config.observation, config.obs)
         self.critic_slots = observations.critic_slots(config.observation)
@@ -204,7 +213,13 @@ class PredatorPreyEnv:
         }
         self.action_size = NUM_JOINTS
         self._qpos_home = jnp.asarray(home_qpos(self.mj_model, self.ids), dtype=jnp.float32)
-        self._data_template = mjx.make_data(self.model)
+        if config.impl == "warp":
+            # Warp's contact buffer is shared by the whole batch; its constraint rows are per env.
+            self._data_template = mjx.make_data(
+                self.mj_model, impl="warp", naconmax=num_envs * config.warp.contacts_per_env,
+                njmax=config.warp.constraint_rows_per_env)
+        else:
+            self._data_template = mjx.make_data(self.model)
         self.drive = JointDrive(config.actuators, self.ids.joint_range[:, 0], self.ids.joint_range[:, 1])
         both = (self.ids.predator, self.ids.prey)
         self._joint_qpos = np.stack([r.joint_qpos for r in both])  # [2, 12]
@@ -214,7 +229,8 @@ class PredatorPreyEnv:
         obstacle[self.ids.wall_geoms] = True
         obstacle[[g for g in range(self.mj_model.ngeom) if self.mj_model.geom(g).name.startswith("terrain/box_")]] = True
         self._obstacle_geoms = jnp.asarray(obstacle)
-        self._contact_dims = sorted(set(np.asarray(self._data_template._impl.contact.dim).tolist()))
+        if config.impl == "jax":
+            self._contact_dims = sorted(set(np.asarray(self._data_template._impl.contact.dim).tolist()))
         angles = np.arange(config.observation.wall_rays) * 2 * np.pi / config.observation.wall_rays
         self._wall_ray_dirs = jnp.asarray(np.stack([np.cos(angles), np.sin(angles)], -1), jnp.float32)
         gx, gy = np.meshgrid(
@@ -316,16 +332,25 @@ class PredatorPreyEnv:
         r = self.ids.robot(role)
         return [np.array([r.trunk_geom, *r.trunk_proxy_geoms]), *[np.array([g]) for g in r.calf_geoms]]
 
-    def _geom_contact_forces(self, model, data):
-        """Per-geom summed contact normal and tangential force [N], and the part of the normal
-        force that walls and terrain obstacles exert -> ([ngeom], [ngeom], [ngeom])."""
+    def _geom_contact_forces(self, data):
+        """Batched: per-geom summed contact normal and tangential force [N], and the part of the
+        normal force that walls and terrain obstacles exert -> ([B, ngeom], [B, ngeom], [B, ngeom]).
+        The jax implementation keeps each env's contacts in that env's data; Warp keeps the whole
+        batch's in one buffer (sim/warp_backend.py)."""
+        if self.config.impl == "warp":
+            return warp_backend.geom_contact_forces(data, self.mj_model.ngeom, self._obstacle_geoms)
+        return jax.vmap(self._geom_contact_forces_one)(data)
+
+    def _geom_contact_forces_one(self, data):
+        """One env's _geom_contact_forces on the jax implementation -> ([ngeom],) * 3."""
         ngeom = self.mj_model.ngeom
         normal = jnp.zeros(ngeom)
         tangential = jnp.zeros(ngeom)
         obstacle = jnp.zeros(ngeom)
         contact = data._impl.contact
         for dim in self._contact_dims:
-            force, idx = mjx_support.contact_force_dim(model, data, dim)
+            # The cone type (all contact_force_dim reads of the model) is the same in every layout.
+            force, idx = mjx_support.contact_force_dim(self.model, data, dim)
             geom = contact.geom[idx]
             active = contact.dist[idx] <= contact.includemargin[idx]
             fn = jnp.where(active, force[:, 0], 0.0)
@@ -461,16 +486,20 @@ class PredatorPreyEnv:
 
     # --- one env's step, as the list of its parts (each pure) --------------------------------
 
-    def _step_one(self, state: State, actions):
+    def _advance_one(self, state: State, actions):
+        """-> (the data after this step's physics, the clipped actions)."""
+        model = self.terrain.apply(self.model, state.info["layout"])
+        clipped = {role: self.drive.clip_action(actions[role]) for role in ROLES}
+        return self._physics(model, state.data, clipped), clipped
+
+    def _finish_one(self, state: State, data, clipped, forces):
+        """The rest of one env's step, after the physics and the batch's contact forces."""
         info = state.info
         layout = info["layout"]
-        model = self.terrain.apply(self.model, layout)
-        clipped = {role: self.drive.clip_action(actions[role]) for role in ROLES}
-        data = self._physics(model, state.data, clipped)
         robots = {role: _robot_state(data.qpos, data.qvel, self.ids.robot(role)) for role in ROLES}
         step = info["step"] + 1
         distance = planar_distance(robots["predator"], robots["prey"])
-        contacts = self._contacts(model, data)
+        contacts = self._contacts(*forces)
         fell = {role: self._fell(robots[role], layout) | (self.config.collision_termination & contacts.collided[role])
                 for role in ROLES}
         outcome, terminated, truncated = self._outcome(robots, distance, step, fell, layout)
@@ -498,9 +527,8 @@ class PredatorPreyEnv:
         data, _ = jax.lax.scan(substep, data, None, length=self.config.substeps)
         return data
 
-    def _contacts(self, model, data) -> "Contacts":
-        """What the rewards and terminations read from the contacts, each summed once."""
-        normal, tangential, obstacle = self._geom_contact_forces(model, data)
+    def _contacts(self, normal, tangential, obstacle) -> "Contacts":
+        """What the rewards and terminations read from one env's per-geom contact forces."""
         penalized, from_obstacles, collided, foot_normal, foot_tangential = {}, {}, {}, {}, {}
         for role in ROLES:
             groups = self._penalized_geoms(role)
@@ -622,7 +650,10 @@ class PredatorPreyEnv:
                 raise ValueError(
                     f"actions[{role!r}] has shape {shape}, expected ({self.num_envs}, {NUM_JOINTS})"
                 )
-        return jax.vmap(self._step_one)(state, {role: actions[role] for role in ROLES})
+        actions = {role: actions[role] for role in ROLES}
+        data, clipped = jax.vmap(self._advance_one)(state, actions)
+        forces = self._geom_contact_forces(data)
+        return jax.vmap(self._finish_one)(state, data, clipped, forces)
 
 
 def make_env(terrain: str = "flat", obs: str = "privileged", num_envs: int = 1, **overrides) -> PredatorPreyEnv:

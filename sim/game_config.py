@@ -141,6 +141,60 @@ class PreyRewardWeights(RoleRewardWeights):
 
 
 @dataclasses.dataclass(frozen=True)
+class WarpConfig:
+    """[env.warp]: MuJoCo Warp's fixed buffer sizes (issue 30; used when `[env] impl = "warp"`).
+    Warp allocates contacts for the whole batch at once and constraint rows per env; what does
+    not fit is dropped by the solver without an error, so both have headroom over what the game
+    uses (`benchmarks/warp_equivalence.py` reports the most it saw)."""
+
+    contacts_per_env: int = 64
+    """naconmax / num_envs. Two standing Go2s touch the floor with 8 feet; a fall adds the trunk
+    and calves (the jax path keeps at most `arena.max_contact_points` per condim group)."""
+    constraint_rows_per_env: int = 256
+    """njmax: 4 rows per pyramidal friction contact, 1 per frictionless one, 1 per joint at a
+    limit."""
+    graph_mode: str = "auto"
+    """Who captures the CUDA graph of each Warp call (warp's JaxCallableGraphMode): "auto" (MJX's
+    choice: "warp" on a card, "jax" on CPU), "warp" (Warp captures, one graph per set of buffer
+    addresses), "warp_staged" / "warp_staged_ex" (Warp captures once, copying through staging
+    buffers), "jax" (XLA captures it into its own graph) or "none"."""
+
+    def __post_init__(self):
+        if self.contacts_per_env < 1 or self.constraint_rows_per_env < 1:
+            raise ValueError(f"warp.contacts_per_env and warp.constraint_rows_per_env must be >= 1, got "
+                             f"{self.contacts_per_env} and {self.constraint_rows_per_env}")
+        if self.graph_mode not in WARP_GRAPH_MODES:
+            raise ValueError(f"warp.graph_mode must be one of {', '.join(WARP_GRAPH_MODES)}, got {self.graph_mode!r}")
+
+
+WARP_GRAPH_MODES = ("auto", "warp", "warp_staged", "warp_staged_ex", "jax", "none")
+
+
+IMPLS = ("jax", "warp")
+"""MJX's implementations the env can step with: its JAX one, or MuJoCo Warp through MJX."""
+
+def warp_problem(platform: str) -> str | None:
+    """Why `impl = "warp"` cannot run on this machine's JAX platform ("cpu" | "gpu"), or None.
+    Looks at the installed files only (no JAX, no Warp start-up), for profile checks."""
+    import importlib.util
+    import pathlib
+
+    spec = importlib.util.find_spec("warp")
+    if spec is None or spec.origin is None:
+        return ('impl = "warp" needs warp-lang, which is not installed here: pip install -e ".[warp]" '
+                '(on the GPU machine: benchmarks/warp_carry.py), or set impl = "jax"')
+    if platform == "cpu" and not (pathlib.Path(spec.origin).parent / "bin" / "warp-clang.so").exists():
+        return ('impl = "warp" on platform cpu needs warp-lang\'s CPU compiler (warp/bin/warp-clang.so), '
+                'which this install lacks (benchmarks/warp_carry.py drops it for CUDA-only machines)')
+    return None
+
+
+NOT_THE_GAME = ("impl", "warp")
+"""Env settings that choose how the same game is computed, not what it is: left out of
+`game_version`, so that policies trained on either implementation meet in one league."""
+
+
+@dataclasses.dataclass(frozen=True)
 class RewardConfig:
     predator: PredatorRewardWeights = PredatorRewardWeights()
     """[env.reward.predator]."""
@@ -165,6 +219,8 @@ def check_game(cfg) -> None:
     which share these field names): raises ValueError naming the setting."""
     if cfg.episode_steps < 1:
         raise ValueError(f"episode_steps must be >= 1, got {cfg.episode_steps}")
+    if cfg.impl not in IMPLS:
+        raise ValueError(f"impl must be one of {', '.join(IMPLS)}, got {cfg.impl!r}")
     if not cfg.capture_radius_m > 0 or not cfg.collision_force_n > 0:
         raise ValueError("capture_radius_m and collision_force_n must be positive")
     if cfg.spawn_min_separation_m < 0 or cfg.spawn_wall_margin_m < 0:
@@ -187,6 +243,8 @@ def check_game(cfg) -> None:
 
 def game_version(base: str, env_config) -> str:
     """`base` plus a short hash of the env config (a dataclass): results of two games with any
-    setting apart never share a sim_version, so a league never mixes their outcomes."""
-    blob = json.dumps(dataclasses.asdict(env_config), sort_keys=True, default=str)
+    setting apart never share a sim_version, so a league never mixes their outcomes. The
+    implementation (NOT_THE_GAME) is not part of it."""
+    game = {k: v for k, v in dataclasses.asdict(env_config).items() if k not in NOT_THE_GAME}
+    blob = json.dumps(game, sort_keys=True, default=str)
     return f"{base}+{hashlib.sha256(blob.encode()).hexdigest()[:12]}"

@@ -20,7 +20,8 @@ from typing import Any, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-from brax.training.acme import running_statistics
+
+from sim.mjx_import import running_statistics
 
 VALUE_HEADS = ("shaping", "sparse", "regularization")
 HIDDEN = (512, 256, 128)

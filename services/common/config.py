@@ -14,7 +14,15 @@ import types
 import typing
 from typing import Any, TypeVar
 
-from sim.game_config import ActuatorConfig, ArenaConfig, RewardConfig, check_game
+from sim.game_config import (
+    NOT_THE_GAME,
+    ActuatorConfig,
+    ArenaConfig,
+    RewardConfig,
+    WarpConfig,
+    check_game,
+    warp_problem,
+)
 from sim.terrain.config import ConstrainedConfig
 from sim.vision_config import EstimatorConfig, LidarConfig
 
@@ -262,9 +270,18 @@ class EnvSection:
     """[env.lidar]: the vision variants' LiDAR."""
     estimator: EstimatorConfig = EstimatorConfig()
     """[env.estimator]: the vision variants' estimator architecture."""
+    impl: str = "jax"
+    """"jax" or "warp": MJX's JAX implementation, or MuJoCo Warp through MJX (the `warp` extra;
+    CUDA, or CPU with warp-lang's full wheel). The same game either way."""
+    warp: WarpConfig = WarpConfig()
+    """[env.warp]: contacts_per_env and constraint_rows_per_env, Warp's fixed buffers."""
 
     def __post_init__(self):
         check_game(self)  # the same rules as the sim's EnvConfig, without importing JAX
+
+    def impl_problem(self, platform: str) -> str | None:
+        """Why this section's impl cannot run here on JAX platform `platform`, or None."""
+        return warp_problem(platform) if self.impl == "warp" else None
 
     def env_config(self):
         """The sim's EnvConfig for this section."""
@@ -275,11 +292,14 @@ class EnvSection:
     @classmethod
     def of_checkpoint(cls, metadata: dict[str, Any]) -> "EnvSection":
         """The [env] a checkpoint was trained in: a learner file's or league blob's `env`, or a
-        fused trainer file's `config.env`. Raises ConfigError when it names none."""
+        fused trainer file's `config.env`. Raises ConfigError when it names none. Only the game:
+        how it was computed (impl, [env.warp]) stays this machine's default, so a policy trained
+        on Warp plays back where warp-lang is not installed."""
         mapping = metadata.get("env") or (metadata.get("config") or {}).get("env")
         if mapping is None:
             raise ConfigError("the checkpoint's metadata names no game ([env])")
-        return from_mapping(cls, mapping, where="the checkpoint's [env]")
+        game = {k: v for k, v in mapping.items() if k not in NOT_THE_GAME}
+        return from_mapping(cls, game, where="the checkpoint's [env]")
 
     def make(self, num_envs: int):
         """The env this section describes (every service builds its env through here)."""

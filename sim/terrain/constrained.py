@@ -442,12 +442,18 @@ class ConstrainedTerrain:
         zone_pos = jnp.stack([(zone[0] + zone[2]) / 2, (zone[1] + zone[3]) / 2, 0.002])
         zone_size = jnp.stack([(zone[2] - zone[0]) / 2, (zone[3] - zone[1]) / 2, 0.002])
         ids = self.box_geoms
-        return model.replace(
+        model = model.replace(
             geom_pos=model.geom_pos.at[ids].set(layout["centre"]).at[self.zone_geom].set(zone_pos),
             geom_quat=model.geom_quat.at[ids].set(layout["quat"]),
             geom_size=model.geom_size.at[ids].set(layout["half"]).at[self.zone_geom].set(zone_size),
             geom_rbound=model.geom_rbound.at[ids].set(layout["rbound"]),
         )
+        if model.geom_aabb.ndim == 3:
+            # MuJoCo Warp's broadphase reads each geom's local box ([ngeom, 2, 3]: centre, half
+            # sizes); MJX's JAX implementation does not read it, so its layout stays untouched.
+            model = model.replace(geom_aabb=model.geom_aabb.at[ids, 1].set(layout["half"])
+                                  .at[self.zone_geom, 1].set(zone_size))
+        return model
 
     def _rot(self, layout):
         return geometry.quat_to_mat(layout["quat"])

@@ -48,6 +48,8 @@ def test_every_shipped_profile_validates(name):
     ('[deploy]\nengine = "ray"\n[ray]\naddress = "10.0.0.1:6379"\ncredentials = "c"\n[league_db]\nendpoint = "tls/10.0.0.1:7447"\n', "remove league_db.endpoint"),
     ('[ray]\nhub_port = 0\n', "ray.hub_port must be a TCP port"),
     ('[ray.num_gpus]\nlearner = -1.0\n', "ray.num_gpus.learner must be in"),
+    ('[env]\nimpl = "cuda"\n', "impl must be one of jax, warp"),
+    ('[env.warp]\nconstraint_rows_per_env = 0\n', "constraint_rows_per_env must be >= 1"),
 ])
 def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
     path = tmp_path / "p.toml"
@@ -208,3 +210,30 @@ def test_scale_is_the_ray_engine_s(tmp_path):
     done = subprocess.run([sys.executable, "-m", "deploy.supervisor", "scale", "--profile", "local", "--workers", "2"],
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "scale is the Ray engine's" in done.stderr, done.stderr
+
+
+def test_warp_is_checked_against_what_is_installed_here(tmp_path, monkeypatch):
+    import importlib.util
+
+    import deploy.profile
+
+    path = tmp_path / "warp.toml"
+    path.write_text('[run]\nname = "x"\n[env]\nimpl = "warp"\n')
+    site = tmp_path / "site" / "warp"
+    (site / "bin").mkdir(parents=True)
+    (site / "__init__.py").write_text("")
+    found = {"warp": None}
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: (
+        found[name] if name in found else real(name, *a)))
+    with pytest.raises(ConfigError, match=r'needs warp-lang, which is not installed here.*or set impl = "jax"'):
+        deploy.profile.check(path)
+    # installed, but trimmed for CUDA (benchmarks/warp_carry.py): no CPU compiler for platform cpu
+    found["warp"] = importlib.util.spec_from_file_location("warp", site / "__init__.py")
+    with pytest.raises(ConfigError, match="CPU compiler"):
+        deploy.profile.check(path)
+    (site / "bin" / "warp-clang.so").write_bytes(b"")
+    deploy.profile.check(path)
+    path.write_text('[run]\nname = "x"\n[deploy]\nplatform = "gpu"\n[env]\nimpl = "warp"\n')
+    (site / "bin" / "warp-clang.so").unlink()
+    deploy.profile.check(path)  # CUDA needs no CPU compiler

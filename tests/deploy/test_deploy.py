@@ -123,7 +123,9 @@ def _alive(pid):
         return False
 
 
-def _wait(predicate, timeout_s, what, run):
+def wait_for(predicate, timeout_s, what, run, poll_s=0.5):
+    """predicate()'s first truthy value (a league that is not answering yet counts as falsy);
+    fails with `run.logs()` after timeout_s."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
@@ -132,8 +134,8 @@ def _wait(predicate, timeout_s, what, run):
             value = None
         if value:
             return value
-        time.sleep(0.5)
-    pytest.fail(f"timed out waiting for {what}\n{run.logs()}")
+        time.sleep(poll_s)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}\n{run.logs()}")
 
 
 def test_a_local_run_registers_checkpoints_fills_the_matrix_and_shows_standings(run):
@@ -143,7 +145,7 @@ def test_a_local_run_registers_checkpoints_fills_the_matrix_and_shows_standings(
         cells = run.league.matrix(source="evaluation")["cells"]
         return min(per_role.values()) >= 2 and cells
 
-    _wait(enough, 900, ">= 2 checkpoints per role and evaluation results", run)
+    wait_for(enough, 900, ">= 2 checkpoints per role and evaluation results", run)
     standings = subprocess.run(
         [sys.executable, "-m", "services.cli", "league", "standings", "--config", str(run.profile), "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=60)
@@ -159,7 +161,7 @@ def test_a_local_run_registers_checkpoints_fills_the_matrix_and_shows_standings(
     for milestone in ("learner_predator: learner predator serving", "actor_pool: actor", "first checkpoint",
                       "evaluator: evaluator compiled", "evaluator: round "):
         # (a round's line follows its results into the log: give it a moment)
-        _wait(lambda: milestone in said(), 60, f"the milestone {milestone!r} in the deploy/up output", run)
+        wait_for(lambda: milestone in said(), 60, f"the milestone {milestone!r} in the deploy/up output", run)
 
 
 def answering(run, service):
@@ -225,10 +227,10 @@ def test_twenty_sigkills_every_service_comes_back_and_nothing_is_lost(run):
             def restarted():
                 s = run.run_file()["services"][victim]
                 return s["pid"] and s["pid"] != before["pid"] and _alive(s["pid"]) and s
-            after = _wait(restarted, 30, f"{victim} to restart", run)
+            after = wait_for(restarted, 30, f"{victim} to restart", run)
             restart_s[victim].append(time.monotonic() - t0)
             assert after["restarts"] == before["restarts"] + 1
-            _wait(lambda: answering(run, victim), 180, f"{victim} to answer again", run)
+            wait_for(lambda: answering(run, victim), 180, f"{victim} to answer again", run)
             answer_s[victim].append(time.monotonic() - t0)
             if had_checkpoint:
                 role = victim.split("_")[1]
@@ -237,7 +239,7 @@ def test_twenty_sigkills_every_service_comes_back_and_nothing_is_lost(run):
                     for s in query_status(run.session, keys.status_any(RUN), timeout_s=1.0):
                         if s["service"] == "learner" and s["role"] == role:
                             return s["counters"]["resumed_from_update"]
-                resumed[victim] = _wait(resumed_from, 60, f"{victim} status", run)
+                resumed[victim] = wait_for(resumed_from, 60, f"{victim} status", run)
     finally:
         writer.stop.set()
         writer.join(timeout=60)

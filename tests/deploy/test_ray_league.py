@@ -26,7 +26,7 @@ from services.common.league_client import LeagueClient, LeagueError, LeagueUnava
 from services.common.plumbing import query_status
 from services.common.zenoh_session import ZenohConfig, open_session
 from tests.deploy.netns import Namespaces
-from tests.deploy.test_deploy import ResultWriter, tiny_league
+from tests.deploy.test_deploy import ResultWriter, tiny_league, wait_for
 from tests.league_db.conftest import ROOT
 
 RUN = "rl"
@@ -109,19 +109,6 @@ blob_dir = "{tmp}/blobs"
         self.net.close()
 
 
-def _wait(predicate, timeout_s, what, c):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            value = predicate()
-        except (LeagueError, LeagueUnavailable):
-            value = None
-        if value:
-            return value
-        time.sleep(1.0)
-    pytest.fail(f"timed out after {timeout_s} s waiting for {what}\n{c.logs()}")
-
-
 @pytest.fixture(scope="module")
 def league(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ray_league")
@@ -141,7 +128,7 @@ def league(tmp_path_factory):
         def both_roles():
             roles = {ck["role"] for ck in c.league.checkpoints()}
             return roles >= {"predator", "prey"}
-        _wait(both_roles, 600, "both roles' first checkpoints", c)
+        wait_for(both_roles, 600, "both roles' first checkpoints", c, poll_s=1.0)
         c.first_checkpoints_s = time.monotonic() - t0
         yield c
         c.session.close()
@@ -179,7 +166,8 @@ def test_the_league_comes_up_on_the_cluster_and_plays(league):
     assert len(set(placed.values())) >= 2, placed  # spread over the nodes
     print(f"  placement: {placed}")
     # The evaluator writes results through the hub.
-    _wait(lambda: c.league.matrix(source="evaluation").get("cells"), 600, "the evaluator's first results", c)
+    wait_for(lambda: c.league.matrix(source="evaluation").get("cells"), 600, "the evaluator's first results", c,
+             poll_s=1.0)
 
     # No service listens in plaintext off loopback; the hub listens on TLS only.
     pids = set(_pounce_processes())
@@ -267,7 +255,7 @@ def test_the_actor_pool_grows_and_shrinks_and_nothing_else_restarts(league):
     def two_actors():
         return len([s for s in query_status(c.session, keys.status_any(RUN), timeout_s=2.0)
                     if s["service"] == "actor"]) == 2
-    _wait(two_actors, 300, "the second worker's status", c)
+    wait_for(two_actors, 300, "the second worker's status", c, poll_s=1.0)
     state = c.status()[0]
     assert {s["name"] for s in state["services"]} == set(before) | {"actor_worker_1"}
     assert all(s["pid"] == before[s["name"]] for s in state["services"] if s["name"] in before)
@@ -317,7 +305,7 @@ def test_a_lost_node_s_services_come_back_elsewhere_and_nothing_is_lost(league):
                 return None
             nodes = {s["node"] for s in state["services"]}
             return code == 0 and c.net.ips[victim] not in nodes and _serving(c, expected) and state
-        state = _wait(back, 600, f"the services of the {victim} node ({lost}) elsewhere", c)
+        state = wait_for(back, 600, f"the services of the {victim} node ({lost}) elsewhere", c, poll_s=1.0)
         back_s = time.monotonic() - t0
         time.sleep(2.0)
     finally:

@@ -261,6 +261,11 @@ class PredatorPreyEnv:
             qpos = qpos.at[r.root_qpos : r.root_qpos + 7].set(root)
         return qpos
 
+    def _place_terrain(self, data, layout):
+        """On Warp, the layout's world-fixed geoms posed in the data (Warp's kinematics skips
+        them: sim/terrain/constrained.py's `place`); the jax implementation poses them itself."""
+        return self.terrain.place(data, layout) if self.config.impl == "warp" else data
+
     # --- observations ---------------------------------------------------------------------
 
     def _features(self, role, me: RobotState, opp: RobotState, history, step, foot_normal, layout):
@@ -383,7 +388,7 @@ class PredatorPreyEnv:
             spawn = self.terrain.sample_spawn(spawn_key, layout)
         qpos, qvel, robots, histories = self._episode_start(spawn, layout)
         data = self._data_template.replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros(self.mj_model.nu))
-        data = mjx.kinematics(self.terrain.apply(self.model, layout), data)
+        data = mjx.kinematics(self.terrain.apply(self.model, layout), self._place_terrain(data, layout))
         step = jnp.asarray(start_step, jnp.int32)
         no_contact = {role: jnp.zeros(4) for role in ROLES}
         obs = self._observe(robots, histories, step, no_contact, layout)
@@ -635,6 +640,7 @@ class PredatorPreyEnv:
             "memory": {role: pick(jnp.zeros(self.memory_size), info["memory"][role]) for role in ROLES},
         }
         obs_next = pick(obs0, obs)
+        data = self._place_terrain(data, new_info["layout"])
         if self.lidar is not None:
             # One LiDAR pass on the state the policy sees next (fresh or continuing episode):
             # the kinematics of the picked qpos under the picked layout give the geom poses.

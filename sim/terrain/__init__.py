@@ -8,6 +8,7 @@ never special-cases a terrain:
 
     layout = terrain.sample_layout(key, level_cap)     # at every reset
     model  = terrain.apply(mjx_model, layout)          # per-env geometry for mjx.step
+    data   = terrain.place(data, layout)               # its world-fixed geoms' poses (MuJoCo Warp)
     terrain.height(layout, xy); terrain.wall_distance(layout, origin, dirs, r)
     terrain.in_safe_zone(layout, xy); terrain.sample_spawn(key, layout)
 

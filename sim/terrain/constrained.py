@@ -436,11 +436,28 @@ class ConstrainedTerrain:
         spawn = self._bank["spawns"][layout["level"], layout["index"], pair]
         return {"predator": spawn[0], "prey": spawn[1]}
 
+    @staticmethod
+    def _zone_box(layout):
+        """The safe zone's marker: (centre [3], half sizes [3]) of its thin box."""
+        zone = layout["zone"]
+        return (jnp.stack([(zone[0] + zone[2]) / 2, (zone[1] + zone[3]) / 2, 0.002]),
+                jnp.stack([(zone[2] - zone[0]) / 2, (zone[3] - zone[1]) / 2, 0.002]))
+
+    def place(self, data, layout):
+        """The data with this env's boxes and zone marker posed where its layout puts them (one
+        env, inside vmap). MuJoCo Warp poses a geom fixed to the world once, in make_data, and
+        skips it in every later kinematics pass, so on Warp a layout must be written into the
+        data at each reset; MJX's JAX implementation poses every geom from the model each pass."""
+        zone_pos, _ = self._zone_box(layout)
+        ids = self.box_geoms
+        return data.replace(
+            geom_xpos=data.geom_xpos.at[ids].set(layout["centre"]).at[self.zone_geom].set(zone_pos),
+            geom_xmat=data.geom_xmat.at[ids].set(geometry.quat_to_mat(layout["quat"])),
+        )
+
     def apply(self, model, layout):
         """The model with this env's layout in its terrain geoms (one env, inside vmap)."""
-        zone = layout["zone"]
-        zone_pos = jnp.stack([(zone[0] + zone[2]) / 2, (zone[1] + zone[3]) / 2, 0.002])
-        zone_size = jnp.stack([(zone[2] - zone[0]) / 2, (zone[3] - zone[1]) / 2, 0.002])
+        zone_pos, zone_size = self._zone_box(layout)
         ids = self.box_geoms
         model = model.replace(
             geom_pos=model.geom_pos.at[ids].set(layout["centre"]).at[self.zone_geom].set(zone_pos),

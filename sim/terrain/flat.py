@@ -39,6 +39,9 @@ class FlatTerrain:
     def apply(self, model, layout):
         return model
 
+    def place(self, data, layout):
+        return data
+
     def sample_spawn(self, key, layout):
         """Random (x, y, yaw) per role inside the arena, at least spawn_min_separation_m apart
         (and at most spawn_max_separation_m, when set)."""

@@ -1,7 +1,8 @@
 """`[env] impl = "warp"` on a machine without warp-lang (CI): the setting is validated and left out
-of the game's name, a missing warp-lang is a clear error, and the Warp contact decoder reads the
-same forces as the jax path from the same contacts laid out as MuJoCo Warp lays them out (one
-buffer for the batch, unordered, tagged by env). Stepping on Warp itself is checked on the card
+of the game's name, a missing warp-lang is a clear error, a layout's world-fixed boxes are posed
+in the data as the jax path's kinematics poses them (Warp poses such geoms only in make_data),
+and the Warp contact decoder reads the same forces as the jax path from the same contacts laid out
+as MuJoCo Warp lays them out (one buffer for the batch, unordered, tagged by env). Stepping on Warp itself is checked on the card
 (benchmarks/warp_equivalence.py)."""
 
 import types
@@ -16,6 +17,8 @@ from sim import make_env, warp_backend
 from sim.env import EnvConfig
 from sim.game_config import WarpConfig
 from tests.sim.conftest import spawn_state, with_qvel, zero_actions
+
+TILTED = (0.9659258, 0.0, 0.258819, 0.0)  # 30 deg about y
 
 
 def test_impl_is_validated_and_is_not_part_of_the_game():
@@ -86,3 +89,19 @@ def test_the_warp_contact_decoder_reads_the_jax_paths_forces(env2):
     feet = env2.ids.prey.foot_geoms
     assert (normal[:, feet] > 1.0).all() and (tangential[:, feet] >= 0).all()
     assert obstacle[0].sum() > 1.0 and obstacle[1].sum() == 0.0
+
+
+def test_placing_a_layout_poses_its_boxes_as_kinematics_does(cenv2):
+    env = cenv2
+    layout = env.terrain.custom_layout([((1.0, 0.5, 0.2), TILTED, (0.3, 0.4, 0.2)),
+                                        ((-2.0, 1.0, 0.1), (1.0, 0.0, 0.0, 0.0), (0.5, 0.1, 0.1))],
+                                       zone=(2.0, -4.0, 3.5, -3.0))
+    state = env.reset(jax.random.PRNGKey(0), layout=layout)  # the jax path: kinematics of apply(model)
+    placed = jax.jit(jax.vmap(env.terrain.place, in_axes=(0, None)))(
+        jax.vmap(lambda _: env._data_template)(jnp.arange(2)), layout)
+    geoms = np.append(env.terrain.box_geoms, env.terrain.zone_geom)
+    np.testing.assert_allclose(np.asarray(placed.geom_xpos)[:, geoms], np.asarray(state.data.geom_xpos)[:, geoms],
+                               atol=1e-6)
+    np.testing.assert_allclose(np.asarray(placed.geom_xmat)[:, env.terrain.box_geoms],
+                               np.asarray(state.data.geom_xmat)[:, env.terrain.box_geoms], atol=1e-6)
+    assert np.asarray(placed.geom_xpos)[0, env.terrain.box_geoms[0]].tolist() == pytest.approx([1.0, 0.5, 0.2])

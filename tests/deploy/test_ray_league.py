@@ -299,14 +299,21 @@ def test_a_lost_node_s_services_come_back_elsewhere_and_nothing_is_lost(league):
         c.started.remove(victim)
         expected = [("learner", "predator"), ("learner", "prey"), ("actor", None), ("evaluator", None)]
 
-        def back():
+        # Serving again is timed by the services' own answers over Zenoh (a query costs ~1 s);
+        # where Ray placed them is read after, from deploy/status: a status subprocess takes
+        # several seconds on a loaded machine, which would count into the time as poll latency.
+        wait_for(lambda: _serving(c, expected), 600, f"the services of the {victim} node ({lost}) serving", c,
+                 poll_s=0.5)
+        back_s = time.monotonic() - t0
+
+        def placed_elsewhere():
             state, code = c.status(must=False)
             if state is None:
                 return None
-            nodes = {s["node"] for s in state["services"]}
-            return code == 0 and c.net.ips[victim] not in nodes and _serving(c, expected) and state
-        state = wait_for(back, 600, f"the services of the {victim} node ({lost}) elsewhere", c, poll_s=1.0)
-        back_s = time.monotonic() - t0
+            return code == 0 and c.net.ips[victim] not in {s["node"] for s in state["services"]} and state
+        state = wait_for(placed_elsewhere, 600, f"the services of the {victim} node ({lost}) elsewhere", c,
+                         poll_s=1.0)
+        confirmed_s = time.monotonic() - t0
         time.sleep(2.0)
     finally:
         writer.stop.set()
@@ -319,7 +326,8 @@ def test_a_lost_node_s_services_come_back_elsewhere_and_nothing_is_lost(league):
                              if s["service"] == "learner" and s["role"] == role)
     placed = {s["name"]: (s["node"], s.get("restarts")) for s in state["services"]}
     print(f"\nray league: kill -9 of every process of the {victim} node ({', '.join(lost)}): every service "
-          f"serving again after {back_s:.1f} s; now {placed}; moved learners resumed from update {resumed}; "
+          f"serving again after {back_s:.1f} s (deploy/status healthy at {confirmed_s:.1f} s); now {placed}; "
+          f"moved learners resumed from update {resumed}; "
           f"{len(writer.acked)} results acknowledged during it ({writer.failed} unanswered)")
     assert all(v > 0 for v in resumed.values()), resumed
     assert all(placed[n][1] and placed[n][1] >= 1 for n in lost), placed

@@ -2,7 +2,7 @@
 # Issue 30 on the card: MuJoCo Warp beside MJX's JAX implementation, in two device calls on one
 # warm machine (the second within ~30 s of the first; benchmarks/warp_carry.py):
 #   call 1, carry .whl_warp_part1 .whl_sim:  bash benchmarks/warp_gpu.sh receive $OUT
-#   call 2, carry .whl_warp_part2:           bash benchmarks/warp_gpu.sh run $OUT [BUDGET_S]
+#   call 2, carry .whl_warp_part2:           [BATCH_SIZES="4096 16384 65536"] bash benchmarks/warp_gpu.sh run $OUT [BUDGET_S]
 # .whl_sim holds only what the env imports (mujoco, mujoco-core, mujoco-mjx, brax, glfw, trimesh:
 # 18 MB), so that part 1 (44 MB) fits beside it. `run` installs warp, then, most telling first and
 # each within what is left of BUDGET_S (default 540): the env's throughput on both implementations
@@ -26,8 +26,9 @@ case $stage in
       echo "== $name ($(left) s left)"
       timeout "$(left)" "$@" 2>&1 | grep -v "Assume version compatibility" | tee "$out/$name.txt"
     }
+    # shellcheck disable=SC2086
     step throughput_flat 120 python3 benchmarks/sim_throughput.py --impl jax warp \
-      --batch-sizes 4096 16384 65536 --json "$out/throughput_flat.json"
+      --batch-sizes ${BATCH_SIZES:-4096 16384 65536} --json "$out/throughput_flat.json"
     step equivalence_flat 90 python3 benchmarks/warp_equivalence.py --num-envs 2048 --steps 200 \
       --json "$out/equivalence_flat.json"
     step equivalence_constrained 90 python3 benchmarks/warp_equivalence.py --num-envs 2048 --steps 200 \

@@ -101,7 +101,7 @@ class EnvConfig:
     """How MJX steps the physics: "jax" (its JAX implementation) or "warp" (MuJoCo Warp through
     MJX; needs warp-lang, the `warp` extra). The same game either way (not in sim_version)."""
     warp: WarpConfig = WarpConfig()
-    """[env.warp]: MuJoCo Warp's contact and constraint buffer sizes (impl = "warp" only)."""
+    """[env.warp]: MuJoCo Warp's contact and constraint buffer sizes and CUDA-graph mode (impl = "warp" only)."""
 
     def __post_init__(self):
         check_game(self)

@@ -274,13 +274,13 @@ def main(argv=None):
                     row = measure(b, args.horizon, args.repeats, terrain=terrain, obs=obs, raw_rate=raw_rate,
                                   impl=impl)
                     raw_rate = row["raw_steps_per_s"]
-                    if obs == args.obs[0]:
+                    first = obs == args.obs[0]
+                    if first:
                         base_rate = row["env_steps_per_s"]
                         if terrain == "flat":
                             flat_rate[impl] = row["env_steps_per_s"]
                     if impl == "jax":
                         jax_rate[obs] = row["env_steps_per_s"]
-                    first = obs == args.obs[0]
                     row["vs_flat"] = row["env_steps_per_s"] / flat_rate[impl] if impl in flat_rate and first else None
                     row["vs_base"] = row["env_steps_per_s"] / base_rate
                     row["vs_jax"] = row["env_steps_per_s"] / jax_rate[obs] if impl != "jax" and obs in jax_rate else None

@@ -360,7 +360,7 @@ def check(path: pathlib.Path) -> None:
         frozen=True)
     profile = load_toml(Profile, path)
     sections = load_deploy(mapping)  # the rules across sections ([deploy] with [ray])
-    if profile.env.impl == "warp" and sections.deploy.engine == "embedded":
+    if sections.deploy.engine == "embedded":
         # Here, where the services will run; a Ray node's image is checked by its services at start.
         problem = profile.env.impl_problem(sections.deploy.platform)
         if problem:

@@ -173,6 +173,10 @@ WARP_GRAPH_MODES = ("auto", "warp", "warp_staged", "warp_staged_ex", "jax", "non
 IMPLS = ("jax", "warp")
 """MJX's implementations the env can step with: its JAX one, or MuJoCo Warp through MJX."""
 
+WARP_MISSING = ('impl = "warp" needs warp-lang, which is not installed here: pip install -e ".[warp]" '
+                '(on the GPU machine: benchmarks/warp_carry.py), or set impl = "jax"')
+
+
 def warp_problem(platform: str) -> str | None:
     """Why `impl = "warp"` cannot run on this machine's JAX platform ("cpu" | "gpu"), or None.
     Looks at the installed files only (no JAX, no Warp start-up), for profile checks."""
@@ -181,8 +185,7 @@ def warp_problem(platform: str) -> str | None:
 
     spec = importlib.util.find_spec("warp")
     if spec is None or spec.origin is None:
-        return ('impl = "warp" needs warp-lang, which is not installed here: pip install -e ".[warp]" '
-                '(on the GPU machine: benchmarks/warp_carry.py), or set impl = "jax"')
+        return WARP_MISSING
     if platform == "cpu" and not (pathlib.Path(spec.origin).parent / "bin" / "warp-clang.so").exists():
         return ('impl = "warp" on platform cpu needs warp-lang\'s CPU compiler (warp/bin/warp-clang.so), '
                 'which this install lacks (benchmarks/warp_carry.py drops it for CUDA-only machines)')

@@ -17,8 +17,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-MISSING = ('[env] impl = "warp" needs warp-lang, which is not installed: pip install -e ".[warp]" '
-           '(on the GPU machine: benchmarks/warp_carry.py), or set impl = "jax"')
+from sim.game_config import WARP_MISSING
+
+MISSING = f"[env] {WARP_MISSING}"
 
 
 def available() -> bool:

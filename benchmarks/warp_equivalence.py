@@ -59,8 +59,9 @@ def run(impl: str, args, actions):
     seconds = time.perf_counter() - start
     usage = None
     if impl == "warp":
-        usage = {"contacts_max": int(np.max(out[4])), "naconmax": args.num_envs * env.config.warp.contacts_per_env,
-                 "rows_max": int(np.max(out[5])), "njmax": env.config.warp.constraint_rows_per_env}
+        sizes = warp_backend.usage(state.data)  # the buffers' sizes, from the data itself
+        usage = {"contacts_max": int(np.max(out[4])), "naconmax": sizes["naconmax"],
+                 "rows_max": int(np.max(out[5])), "njmax": sizes["njmax"]}
     return np.asarray(first), [np.asarray(x) for x in out[:4]], seconds, usage
 
 

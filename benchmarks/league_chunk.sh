@@ -1,21 +1,45 @@
 #!/usr/bin/env bash
-# One chunk of a league run on the card (issue 26, item 4), after benchmarks/gpu_session.sh with
-# the whole .whl (Zenoh is needed):
-#   [PROFILE=gpu] bash benchmarks/league_chunk.sh OUT_DIR SECONDS [SEED_DIR]
+# One chunk of a league run on the card (issue 26, item 4), after
+# `WHEELS=.whl_league bash benchmarks/gpu_session.sh` (python3 benchmarks/gpu_wheels.py league):
+#   [PROFILE=gpu] [CHECKPOINT_EVERY=250] bash benchmarks/league_chunk.sh OUT_DIR SECONDS [SEED_DIR]
+#   bash benchmarks/league_chunk.sh receive CARRIED_DIR
 # The whole stack of the profile runs for SECONDS after its warm-up (benchmarks/deploy_gpu.py
 # --state), then goes down. Its state (league database and blobs, the learners' latest
 # checkpoints, metrics and TensorBoard events, the evaluator's state, the newest recording, log
-# tails) comes back as OUT_DIR/league.tar.partNN (15 MiB each): on this machine
-# `cat OUT/league.tar.part* | tar -xf - -C .gpu_runs/league_N` gives the folder that the next
-# chunk names as SEED_DIR (carried), and a warm machine keeps /tmp/league_state for it anyway.
+# tails) comes back as OUT_DIR/league.tar.partNN (15 MiB each) with OUT_DIR/league.sha256.
+# Where the state starts, first found wins:
+#   1. /tmp/league_state, which a warm machine keeps from the chunk before (same session);
+#   2. SEED_DIR, an unpacked state folder carried in;
+#   3. the parts and league.sha256 that `receive` calls put in /tmp/league_in: a state too big
+#      for one call's carry travels in parts over calls on one warm machine (each within ~30 s
+#      of the last; benchmarks/league_carry.sh lays the parts out into carry folders);
+#   4. nothing: a new league.
+# The learners register a league checkpoint every CHECKPOINT_EVERY updates (default 250, ~3.5
+# min on an H100): every registered blob stays in the league and travels, and the hour's state
+# must come back in one call (8 files of <= 16 MiB: 6 parts, 90 MiB).
 set -uo pipefail
+state=/tmp/league_state inbox=/tmp/league_in
+if [[ ${1:-} == receive ]]; then
+  carried=${2:?receive CARRIED_DIR}
+  mkdir -p "$inbox" && cp "$carried"/league.tar.part* "$carried"/league.sha256 "$inbox"/ 2>/dev/null
+  ls "$carried"/league.tar.part* >/dev/null 2>&1 || { echo "no league.tar.part* in $carried" >&2; exit 1; }
+  echo "received $(ls "$carried"/league.tar.part* | wc -l) part(s); in $inbox now: $(ls "$inbox"/league.tar.part* | wc -l)"
+  exit 0
+fi
 out=$1 seconds=$2 seed=${3:-}
-state=/tmp/league_state
-if [[ ! -d $state/run && -n $seed ]]; then
-  mkdir -p "$state" && cp -r "$seed"/. "$state"/ && chmod -R u+w "$state"
+if [[ ! -d $state/run ]]; then
+  if [[ -n $seed ]]; then
+    mkdir -p "$state" && cp -r "$seed"/. "$state"/ && chmod -R u+w "$state"
+  elif [[ -f $inbox/league.sha256 ]]; then
+    # Every part the manifest names, unchanged, or nothing: a missing part means the machine was
+    # not kept warm between the receive calls (start again from the first).
+    (cd "$inbox" && sha256sum --quiet -c league.sha256) || { echo "the received parts are incomplete" >&2; exit 1; }
+    mkdir -p "$state" && cat "$inbox"/league.tar.part* | tar -xf - -C "$state" || exit 1
+    echo "resumed from $(wc -l < "$inbox/league.sha256") received part(s)"
+  fi
 fi
 python3 benchmarks/deploy_gpu.py --profile "${PROFILE:-gpu}" --seconds "$seconds" --warmup-timeout 300 \
-  --state "$state" > "$out/chunk.json"
+  --set "learner.checkpoint_every=${CHECKPOINT_EVERY:-250}" --state "$state" > "$out/chunk.json"
 echo "deploy_gpu exit $?"
 # What travels: each learner's newest checkpoint (the league keeps every blob), the newest
 # recording, the last 200 lines of each log.
@@ -26,4 +50,10 @@ ls "$state"/run/recordings/*.mcap 2>/dev/null | sort | head -n -1 | xargs -r rm 
 for f in "$state"/run/logs/*.log; do [[ -f $f ]] && tail -n 200 "$f" > "$f.tail" && mv "$f.tail" "$f"; done
 rm -rf "$state"/run/mps
 tar -cf - -C "$state" . | split -b 15M -d - "$out/league.tar.part"
+(cd "$out" && sha256sum league.tar.part* > league.sha256)
+parts=$(ls "$out"/league.tar.part* | wc -l)
+if (( parts > 6 )); then
+  echo "WARNING: the state is $parts parts of 15 MiB, more than one call brings back beside chunk.json" \
+       "and league.sha256 (6): raise CHECKPOINT_EVERY" >&2
+fi
 du -sh "$state"; ls -la "$out"; tail -c 1500 "$out/chunk.json"

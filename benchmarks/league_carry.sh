@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Here, between device calls: lay out a league chunk's returned state (league.tar.partNN and
+# league.sha256, from benchmarks/league_chunk.sh) into folders that each fit one call's carry
+# (64 MiB), the first beside the wheels, and print the calls that take them to one warm machine:
+#   bash benchmarks/league_carry.sh RETURNED_DIR [WHEELS_DIR]     (WHEELS_DIR default .whl_league)
+# Writes .league_carry_1/, .league_carry_2/, ... (git-ignored), replacing earlier ones.
+set -euo pipefail
+from=${1:?RETURNED_DIR} wheels=${2:-.whl_league}
+limit=$((64 * 1024 * 1024))
+[[ -f $from/league.sha256 ]] || { echo "$from holds no league.sha256" >&2; exit 1; }
+(cd "$from" && sha256sum --quiet -c league.sha256) || { echo "$from: the parts do not match league.sha256" >&2; exit 1; }
+[[ -d $wheels ]] || { echo "no $wheels: python3 benchmarks/gpu_wheels.py league" >&2; exit 1; }
+rm -rf .league_carry_*
+used=$(du -cb "$wheels"/*.whl | tail -1 | cut -f1)
+n=1
+mkdir -p .league_carry_1 && cp "$from/league.sha256" .league_carry_1/
+used=$((used + $(stat -c %s "$from/league.sha256")))
+for part in "$from"/league.tar.part*; do
+  size=$(stat -c %s "$part")
+  if (( used + size > limit )); then
+    n=$((n + 1)) used=0
+    mkdir -p ".league_carry_$n"
+  fi
+  cp "$part" ".league_carry_$n/"
+  used=$((used + size))
+done
+echo "$n call(s), each within ~30 s of the last, on one warm machine:"
+echo "  1. carry $wheels .league_carry_1:"
+echo "     WHEELS=$wheels bash benchmarks/gpu_session.sh \$OUT && bash benchmarks/league_chunk.sh receive .league_carry_1"
+for ((k = 2; k <= n; k++)); do
+  echo "  $k. carry .league_carry_$k: bash benchmarks/league_chunk.sh receive .league_carry_$k"
+done
+echo "  then (the last receive's call may run it too): export PYTHONPATH=/tmp/site:\$PWD PYTHONUNBUFFERED=1 && bash benchmarks/league_chunk.sh \$OUT SECONDS"

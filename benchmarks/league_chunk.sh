@@ -21,9 +21,12 @@ set -uo pipefail
 state=/tmp/league_state inbox=/tmp/league_in
 if [[ ${1:-} == receive ]]; then
   carried=${2:?receive CARRIED_DIR}
-  mkdir -p "$inbox" && cp "$carried"/league.tar.part* "$carried"/league.sha256 "$inbox"/ 2>/dev/null
-  ls "$carried"/league.tar.part* >/dev/null 2>&1 || { echo "no league.tar.part* in $carried" >&2; exit 1; }
-  echo "received $(ls "$carried"/league.tar.part* | wc -l) part(s); in $inbox now: $(ls "$inbox"/league.tar.part* | wc -l)"
+  shopt -s nullglob
+  files=("$carried"/league.tar.part* "$carried"/league.sha256*)
+  (( ${#files[@]} )) || { echo "no league.tar.part* or league.sha256 in $carried" >&2; exit 1; }
+  mkdir -p "$inbox" && cp "${files[@]}" "$inbox"/
+  echo "received from $carried; in $inbox now: $(ls "$inbox" | grep -c '^league.tar.part') part(s)" \
+       "$([[ -f $inbox/league.sha256 ]] && echo "of $(wc -l < "$inbox/league.sha256")")"
   exit 0
 fi
 out=$1 seconds=$2 seed=${3:-}

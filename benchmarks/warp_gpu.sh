@@ -3,7 +3,7 @@
 # warm machine (the second within ~30 s of the first; benchmarks/warp_carry.py):
 #   call 1, carry .whl_warp_part1 .whl_sim:  bash benchmarks/warp_gpu.sh receive $OUT
 #   call 2, carry .whl_warp_part2:           [BATCH_SIZES="4096 16384 65536"] bash benchmarks/warp_gpu.sh run $OUT [BUDGET_S]
-# .whl_sim holds only what the env imports (mujoco, mujoco-core, mujoco-mjx, brax, glfw, trimesh:
+# .whl_sim (python3 benchmarks/gpu_wheels.py sim) holds only what the env imports (mujoco, mujoco-core, mujoco-mjx, brax, glfw, trimesh:
 # 18 MB), so that part 1 (44 MB) fits beside it. `run` installs warp, then, most telling first and
 # each within what is left of BUDGET_S (default 540): the env's throughput on both implementations
 # (flat, privileged, B = 4096, 16384, 65536), the equivalence check (2048 envs, 200 steps, flat then

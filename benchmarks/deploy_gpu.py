@@ -36,7 +36,7 @@ from deploy.mps import MpsDaemon  # noqa: E402
 from deploy.profile import dump_toml, read_profile, resolve  # noqa: E402
 from pipeline import counters, totals  # noqa: E402
 from services.common import keys  # noqa: E402
-from services.common.config import parse_set  # noqa: E402
+from services.common.config import apply_overrides, parse_set  # noqa: E402
 from services.common.plumbing import query_status  # noqa: E402
 from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E402
 from tests.league_db.conftest import free_port  # noqa: E402
@@ -81,12 +81,7 @@ def main():
     else:
         tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-deploy-gpu-"))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    mapping = read_profile(resolve(args.profile))
-    for dotted, value in parse_set(args.set).items():
-        table, (*parents, leaf) = mapping, dotted.split(".")
-        for part in parents:
-            table = table.setdefault(part, {})
-        table[leaf] = value
+    mapping = apply_overrides(read_profile(resolve(args.profile)), parse_set(args.set))
     mapping.setdefault("deploy", {})["run_dir"] = str(tmp / "run")
     mapping.setdefault("league_db", {}).update(db_url=f"sqlite:///{tmp}/league.sqlite", blob_dir=str(tmp / "blobs"),
                                                endpoint=endpoint)

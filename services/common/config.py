@@ -120,6 +120,12 @@ def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str
             raise ConfigError(f"{path}: {err}") from err
         if only is not None:
             mapping = {k: v for k, v in mapping.items() if k in only}
+    return from_mapping(cls, apply_overrides(mapping, overrides))
+
+
+def apply_overrides(mapping: dict[str, Any], overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """Sets each dotted key (`{"train.num_envs": 8}`) in the nested `mapping`, making the tables
+    it names; a None value is no override. Returns `mapping`, changed in place."""
     for dotted, value in (overrides or {}).items():
         if value is None:
             continue
@@ -128,7 +134,7 @@ def load_toml(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str
         for p in parents:
             table = table.setdefault(p, {})
         table[leaf] = value
-    return from_mapping(cls, mapping)
+    return mapping
 
 
 def load_sections(cls: type[T], path: str | pathlib.Path | None, overrides: dict[str, Any] | None = None) -> T:

@@ -22,6 +22,7 @@ import time
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from services.common import checkpoint
@@ -31,11 +32,11 @@ from services.common.metrics_log import MetricsLog
 from services.learner import estimator_training, ppo
 from sim import observations
 from sim.curriculum import Curriculum
-from sim.terrain.config import CurriculumConfig
 from sim.networks import networks_for, policy_params
 from sim.rollout import make_rollout, rollout_stats
-from sim.stats import summarize, window_mean, window_sum
 from sim.scene import ROLES
+from sim.stats import summarize, window_mean, window_sum
+from sim.terrain.config import CurriculumConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +53,12 @@ class TrainSection:
     counts of every rollout since the last one and averages the other scalars over them."""
     tensorboard: bool = True
     """Also write the metric lines as TensorBoard events in <run_dir>/tensorboard."""
+    update_roles_together: bool = False
+    """Run both roles' PPO updates as one update vmapped over the role axis (their networks and
+    batches have the same shapes), so that each SGD step launches one set of kernels for the two
+    roles instead of two sets one after the other (issue 30, item 5). The maths is the same per
+    role. Off until a card shows it pays: on this CPU the update alone is 4% slower vmapped
+    (RESULTS.md); benchmarks/fused_iteration.py --settings compares the two."""
 
 
 
@@ -108,12 +115,10 @@ class FusedTrainer:
         params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
         env_state, traj = self.rollout(params_by_role, env_state, k_rollout)
         metrics = rollout_stats(traj, self.env.terrain.num_levels)
+        updated = self._ppo_updates(learners, traj, k_update[:len(ROLES)])
         new_learners, new_estimator_opt = {}, {}
         for i, role in enumerate(ROLES):
-            learner, m = ppo.update(
-                learners[role], self.networks, traj.roles[role], traj.terminated, traj.truncated, k_update[i],
-                self.cfg.ppo,
-            )
+            learner, m = updated[role]
             if self.vision:
                 batch = estimator_training.batch_of(self.networks, traj.roles[role], traj.vision[role],
                                                     traj.terminated, traj.truncated)
@@ -123,6 +128,21 @@ class FusedTrainer:
             new_learners[role] = learner
             metrics.update({f"{role}/{name}": value for name, value in m.items()})
         return new_learners, new_estimator_opt, env_state, metrics
+
+    def _ppo_updates(self, learners, traj, keys) -> dict[str, tuple[ppo.LearnerState, dict]]:
+        """Each role's (learner, metrics) after its PPO update on its side of the rollout."""
+        def update(learner, role_traj, key):
+            return ppo.update(learner, self.networks, role_traj, traj.terminated, traj.truncated, key, self.cfg.ppo)
+
+        if not self.cfg.train.update_roles_together:
+            return {role: update(learners[role], traj.roles[role], key) for role, key in zip(ROLES, keys)}
+        stack = lambda *xs: jnp.stack(xs)  # noqa: E731
+        stacked = jax.vmap(update)(
+            jax.tree_util.tree_map(stack, *(learners[role] for role in ROLES)),
+            jax.tree_util.tree_map(stack, *(traj.roles[role] for role in ROLES)),
+            jnp.stack(keys),
+        )
+        return {role: jax.tree_util.tree_map(lambda x, i=i: x[i], stacked) for i, role in enumerate(ROLES)}
 
     # --- checkpoints ---
 

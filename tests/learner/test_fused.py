@@ -187,3 +187,57 @@ def test_a_full_vision_iteration_trains_the_estimator_beside_ppo(tmp_path):
 def test_every_shipped_fused_profile_loads(name):
     cfg = load_toml(fused.FusedConfig, ROOT / "deploy" / "recipes" / f"{name}.toml")
     assert cfg.train.num_envs >= 1
+
+
+def test_both_roles_in_one_vmapped_update_match_two_sequential_updates():
+    """train.update_roles_together changes how the two PPO updates are launched, not the maths:
+    from the same learners, batch and keys, both give the same params and metrics per role. The
+    batch is random numbers of the rollout's shapes (traced, not compiled: no MJX compile)."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from sim.networks import policy_params
+    from sim.scene import ROLES
+
+    cfg = load_toml(fused.FusedConfig, None, {"train.num_envs": 8, "train.horizon": 4})
+    trainer = fused.FusedTrainer(cfg)
+    learners = trainer.init_learners(jax.random.PRNGKey(0))
+    # Make the roles differ, as they do after any training, so that a swapped role would show.
+    learners["prey"] = learners["prey"].replace(
+        params={**learners["prey"].params, "actor": jax.tree_util.tree_map(lambda x: x * 1.5,
+                                                                            learners["prey"].params["actor"])})
+    params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
+    state_shape = jax.eval_shape(lambda k: trainer.env.reset(k, level_cap=trainer.env.initial_level), jax.random.PRNGKey(1))
+    _, traj_shape = jax.eval_shape(trainer.rollout, params_by_role, state_shape, jax.random.PRNGKey(2))
+    leaves, treedef = jax.tree_util.tree_flatten(traj_shape)
+    rng = np.random.default_rng(0)
+    traj = jax.tree_util.tree_unflatten(treedef, [
+        jnp.asarray(rng.normal(size=leaf.shape), leaf.dtype) if jnp.issubdtype(leaf.dtype, jnp.floating)
+        else jnp.zeros(leaf.shape, leaf.dtype) for leaf in leaves])
+    done = jnp.asarray(rng.random(traj.terminated.shape) < 0.2, jnp.float32)
+    traj = traj.replace(terminated=done * (rng.random(done.shape) < 0.5), truncated=done)
+    keys = list(jax.random.split(jax.random.PRNGKey(3), len(ROLES)))
+
+    def updates(roles_together: bool):
+        t = fused.FusedTrainer.__new__(fused.FusedTrainer)
+        t.__dict__.update(trainer.__dict__)
+        t.cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, update_roles_together=roles_together))
+        return jax.jit(t._ppo_updates)(learners, traj, keys)
+
+    together, apart = updates(True), updates(False)
+    for role in ROLES:
+        (l1, m1), (l2, m2) = together[role], apart[role]
+        assert int(l1.update_step) == int(l2.update_step) == 1
+        for a, b in zip(jax.tree_util.tree_leaves(l1.params), jax.tree_util.tree_leaves(l2.params)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+        assert m1.keys() == m2.keys()
+        for name in m1:
+            np.testing.assert_allclose(float(m1[name]), float(m2[name]), rtol=1e-4, atol=1e-6, err_msg=name)
+    # The update did move each role, and differently: the comparison above is not of untouched params.
+    moved = [float(sum(jnp.abs(a - b).sum() for a, b in zip(jax.tree_util.tree_leaves(together[r][0].params["actor"]),
+                                                             jax.tree_util.tree_leaves(learners[r].params["actor"]))))
+             for r in ROLES]
+    assert all(m > 0 for m in moved) and moved[0] != moved[1]

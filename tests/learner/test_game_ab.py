@@ -1,0 +1,36 @@
+"""benchmarks/game_ab.py end to end on CPU at a tiny size: the A/B that issue 26's device call runs
+(benchmarks/game_ab_issue26.sh) must not first break on the card, where each call is rare."""
+
+import json
+import sys
+import tarfile
+
+from tests.league_db.conftest import ROOT
+
+
+def test_an_arm_trains_plays_whole_episodes_at_the_common_iteration_and_packs_without_checkpoints(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import game_ab
+
+    out, packed = tmp_path / "ab", tmp_path / "ab.tar.gz"
+    arm = ["isaaclab_motor_capped", "env.actuators.kp=25.0", "env.actuators.torque_limit_nm=[23.5,23.5,23.5]",
+           "env.actuators.velocity_limit_rad_s=30.0", "ppo.max_action_std=1.2"]
+    rc = game_ab.main(["--out", str(out), "--budget-s", "900", "--eval-reserve-s", "400", "--num-envs", "4",
+                       "--seeds", "0", "--checkpoint-every", "2", "--max-iterations", "2", "--episodes", "4",
+                       "--common", "env.random_episode_start=true", "--arm", *arm, "--pack", str(packed)])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["common_iteration"] == 2 and list(summary["runs"]) == ["isaaclab_motor_capped_s0"]
+    run = summary["runs"]["isaaclab_motor_capped_s0"]
+    assert run["exit"] == 0 and run["last_iteration"] == 2 and run["metrics_at_common"]["iteration"] == 2
+    result = summary["arms"]["isaaclab_motor_capped"]
+    assert result["episodes"] == 4 and sum(result["counts"].values()) == 4
+    assert 0.0 <= result["locomotion_failure"]["rate"] <= 1.0
+    command = json.loads((out / "isaaclab_motor_capped_s0" / "command.json").read_text())
+    assert command["overrides"] == ["env.random_episode_start=true", *arm[1:]]
+    rows = [json.loads(line) for line in (out / "isaaclab_motor_capped_s0" / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["iteration"] == 2
+    with tarfile.open(packed) as tar:
+        names = tar.getnames()
+    assert "ab/summary.json" in names and "ab/isaaclab_motor_capped_s0/outcomes.json" in names
+    assert not any("/checkpoints" in n for n in names)

@@ -18,7 +18,7 @@
 # min on an H100): every registered blob stays in the league and travels, and the hour's state
 # must come back in one call (8 files of <= 16 MiB: 6 parts, 90 MiB).
 set -uo pipefail
-state=/tmp/league_state inbox=/tmp/league_in
+state=${LEAGUE_STATE:-/tmp/league_state} inbox=${LEAGUE_INBOX:-/tmp/league_in}  # (tests point these elsewhere)
 if [[ ${1:-} == receive ]]; then
   carried=${2:?receive CARRIED_DIR}
   shopt -s nullglob

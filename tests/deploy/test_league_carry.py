@@ -1,0 +1,99 @@
+"""The league hour's state between device calls (issue 26, item 4), without a card or a stack:
+benchmarks/league_carry.sh lays a chunk's parts out into carry folders within one call's 64 MiB,
+and benchmarks/league_chunk.sh receive gathers them again, refusing an incomplete set before
+anything starts."""
+
+import hashlib
+import os
+import subprocess
+import tarfile
+
+from tests.league_db.conftest import ROOT
+
+MIB = 1024 * 1024
+CARRY = 64 * MIB
+
+
+def manifest(folder, names):
+    lines = [f"{hashlib.sha256((folder / n).read_bytes()).hexdigest()}  {n}\n" for n in names]
+    (folder / "league.sha256").write_text("".join(lines))
+
+
+def test_parts_are_laid_out_within_each_calls_carry_and_a_changed_part_is_refused(tmp_path):
+    returned, wheels = tmp_path / "returned", tmp_path / ".whl_league"
+    returned.mkdir(), wheels.mkdir()
+    with open(wheels / "fake-1.0-py3-none-any.whl", "wb") as f:
+        f.truncate(30 * MIB)
+    names = [f"league.tar.part{i:02d}" for i in range(4)]
+    for i, name in enumerate(names):
+        with open(returned / name, "wb") as f:  # distinct heads, sparse 15 MiB bodies
+            f.write(bytes([i]) * 4096)
+            f.truncate(15 * MIB)
+    manifest(returned, names)
+
+    run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    folders = sorted(p for p in tmp_path.iterdir() if p.name.startswith(".league_carry_"))
+    assert [p.name for p in folders] == [".league_carry_1", ".league_carry_2"]
+    assert "2 call(s)" in run.stdout and "receive .league_carry_2" in run.stdout
+    laid = {}
+    for k, folder in enumerate(folders):
+        size = sum(p.stat().st_size for p in folder.iterdir()) + (30 * MIB if k == 0 else 0)
+        assert size <= CARRY, (folder.name, size)
+        laid.update({p.name: folder.name for p in folder.iterdir()})
+    assert sorted(laid) == sorted([*names, "league.sha256"]) and laid["league.sha256"] == ".league_carry_1"
+
+    with open(returned / names[2], "r+b") as f:
+        f.write(b"\xff")
+    run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 1 and "do not match league.sha256" in run.stderr
+
+
+def test_received_parts_resume_only_when_every_part_arrived(tmp_path):
+    # A small real state, split as league_chunk.sh splits it.
+    state_src = tmp_path / "state_src" / "run"
+    state_src.mkdir(parents=True)
+    (state_src / "marker.txt").write_text("league state")
+    tar_path = tmp_path / "league.tar"
+    with tarfile.open(tar_path, "w") as tar:
+        tar.add(state_src.parent, arcname=".")
+    data = tar_path.read_bytes()
+    carried = [tmp_path / ".league_carry_1", tmp_path / ".league_carry_2"]
+    for c in carried:
+        c.mkdir()
+    half = len(data) // 2
+    (carried[0] / "league.tar.part00").write_bytes(data[:half])
+    (carried[1] / "league.tar.part01").write_bytes(data[half:])
+    manifest_dir = tmp_path / "all"
+    manifest_dir.mkdir()
+    for c in carried:
+        for p in c.iterdir():
+            (manifest_dir / p.name).write_bytes(p.read_bytes())
+    manifest(manifest_dir, ["league.tar.part00", "league.tar.part01"])
+    (carried[0] / "league.sha256").write_bytes((manifest_dir / "league.sha256").read_bytes())
+
+    env = {**os.environ, "LEAGUE_STATE": str(tmp_path / "league_state"), "LEAGUE_INBOX": str(tmp_path / "league_in"),
+           "PATH": os.environ["PATH"]}
+    chunk = ["bash", str(ROOT / "benchmarks/league_chunk.sh")]
+    out = tmp_path / "out"
+    out.mkdir()
+    got = subprocess.run([*chunk, "receive", str(carried[0])], env=env, capture_output=True, text=True)
+    assert got.returncode == 0 and "1 part(s) of 2" in got.stdout, got.stdout + got.stderr
+    # Only the first folder arrived (the machine went cold between the calls): nothing starts.
+    started = subprocess.run([*chunk, str(out), "1"], env=env, capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert started.returncode == 1 and "the received parts are incomplete" in started.stderr
+    assert not (tmp_path / "league_state").exists() and not (out / "chunk.json").exists()
+
+    got = subprocess.run([*chunk, "receive", str(carried[1])], env=env, capture_output=True, text=True)
+    assert got.returncode == 0 and "2 part(s) of 2" in got.stdout
+    inbox = tmp_path / "league_in"
+    check = subprocess.run(["sha256sum", "--quiet", "-c", "league.sha256"], cwd=inbox, capture_output=True)
+    assert check.returncode == 0
+    assert (inbox / "league.tar.part00").read_bytes() + (inbox / "league.tar.part01").read_bytes() == data
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    got = subprocess.run([*chunk, "receive", str(empty)], env=env, capture_output=True, text=True)
+    assert got.returncode == 1 and "no league.tar.part*" in got.stderr

@@ -20,7 +20,8 @@ the LiDAR alone (both agents of every env on a fixed state), in rays/s, and an `
 the estimator forward alone per PointNet compute dtype (`--estimator-dtypes`) and input
 (`--estimator-inputs`: the factored range scan or the [B, K, 7] points), in agent-steps/s.
 A vision variant may carry a suffix: `:bfloat16` (or `:float32`) sets the estimator's PointNet
-compute dtype (`[env.estimator] point_dtype`) for that row; `:lidar_only` steps the env with its
+compute dtype (`[env.estimator] point_dtype`) for that row; `:pallas` runs its per-point layers
+as one fused kernel (`point_kernel = "pallas"`); `:lidar_only` steps the env with its
 LiDAR but skips the estimator forward, which splits a vision row's overhead into the two.
 
 The constrained family runs at difficulty 1 (every slot live: the tallest walls, all clutter);
@@ -89,28 +90,31 @@ def measure_lidar(batch_size: int, repeats: int, terrain: str = "flat"):
     return batch_size * 2 * env.config.lidar.rays / seconds
 
 
-def point_dtype_override(point_dtype: str) -> dict:
-    """make_env's override for the estimator's PointNet compute dtype ([env.estimator] point_dtype)."""
+def estimator_override(**fields) -> dict:
+    """make_env's override of [env.estimator] fields (point_dtype, point_kernel)."""
     import dataclasses
 
     from sim.vision_config import EstimatorConfig
 
-    return {"estimator": dataclasses.replace(EstimatorConfig(), point_dtype=point_dtype)}
+    return {"estimator": dataclasses.replace(EstimatorConfig(), **fields)}
 
 
 def measure_estimator(batch_size: int, repeats: int, point_dtype: str = "float32", points_input: str = "scan"):
     """Agent-steps/s of the estimator forward alone (both roles of every env on a fixed
     full-vision observation): what acting adds beyond the LiDAR and the policy MLP.
     points_input "scan" feeds the PointNet the factored range scan (what the env's policy side
-    does), "points" the [B, K, 7] eq. 9 points (the unfactored first layer, for comparison)."""
+    does), "points" the [B, K, 7] eq. 9 points (the unfactored first layer, for comparison),
+    "pallas" the factored scan through the fused per-point kernel (`point_kernel = "pallas"`)."""
     from sim.networks import networks_for, policy_params
 
-    env = make_env("flat", obs="full_vision", num_envs=batch_size, **point_dtype_override(point_dtype))
+    kernel = "pallas" if points_input == "pallas" else "xla"
+    env = make_env("flat", obs="full_vision", num_envs=batch_size,
+                   **estimator_override(point_dtype=point_dtype, point_kernel=kernel))
     networks = networks_for(env)
     if points_input == "points":
         networks.vision.encode = jax.vmap(env.lidar.encode_codes)
-    elif points_input != "scan":
-        raise ValueError(f"points_input must be 'scan' or 'points', not {points_input!r}")
+    elif points_input not in ("scan", "pallas"):
+        raise ValueError(f"points_input must be 'scan', 'points' or 'pallas', not {points_input!r}")
     params = policy_params(networks.init(jax.random.PRNGKey(2)))
     state = env.reset(jax.random.PRNGKey(0))
 
@@ -126,7 +130,7 @@ def measure_estimator(batch_size: int, repeats: int, point_dtype: str = "float32
     return batch_size * 2 / seconds
 
 
-VARIANT_SUFFIXES = ("float32", "bfloat16", "lidar_only")
+VARIANT_SUFFIXES = ("float32", "bfloat16", "lidar_only", "pallas")
 
 
 def parse_variant(label: str) -> tuple[str, str | None]:
@@ -153,7 +157,8 @@ def measure(batch_size: int, horizon: int, repeats: int, terrain: str = "flat", 
     from sim.networks import networks_for, policy_params
 
     label, (obs, suffix) = obs, parse_variant(obs)
-    extra = point_dtype_override(suffix) if suffix in ("float32", "bfloat16") else {}
+    extra = (estimator_override(point_dtype=suffix) if suffix in ("float32", "bfloat16")
+             else estimator_override(point_kernel="pallas") if suffix == "pallas" else {})
     env = make_env(terrain, obs=obs, num_envs=batch_size, difficulty=1.0 if terrain != "flat" else 0.0,
                    **impl_override(impl), **extra)
     networks = networks_for(env)
@@ -232,9 +237,9 @@ def main(argv=None):
                         help="MJX implementations to measure each row on ([env] impl): jax, warp, warp:GRAPH_MODE")
     parser.add_argument("--estimator-dtypes", nargs="*", default=["float32", "bfloat16"],
                         help="PointNet compute dtypes for the estimator-alone rows (vision runs only)")
-    parser.add_argument("--estimator-inputs", nargs="*", default=["scan"], choices=["scan", "points"],
-                        help="the estimator-alone rows' PointNet input: the factored range scan (the env's) "
-                             "and/or the [B, K, 7] points")
+    parser.add_argument("--estimator-inputs", nargs="*", default=["scan"], choices=["scan", "points", "pallas"],
+                        help="the estimator-alone rows' PointNet input: the factored range scan (the env's), "
+                             "the [B, K, 7] points, and/or the scan through the fused Pallas kernel (float32 only)")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
     for label in args.obs:
@@ -299,6 +304,8 @@ def main(argv=None):
         if any(o != "privileged" for o in args.obs):
             for dtype in args.estimator_dtypes:
                 for points_input in args.estimator_inputs:
+                    if points_input == "pallas" and dtype != "float32":
+                        continue  # the kernel is float32 only
                     rate = measure_estimator(b, args.repeats, dtype, points_input)
                     rows.append({"batch_size": b, "estimator_point_dtype": dtype, "estimator_input": points_input,
                                  "estimator_agent_steps_per_s": rate})

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from sim import point_kernel
 from sim.lidar import POINT_WIDTH, RangeScan
 from sim.observations import PROPRIO_WIDTH
 from sim.vision_config import EstimatorConfig
@@ -43,6 +44,7 @@ class PointNet(nn.Module):
     hidden: tuple[int, ...]
     token: int
     dtype: str = "float32"  # of the per-point layers; the pooled projection is float32
+    kernel: str = "xla"  # "pallas": the factored scan's per-point chain as one kernel (sim/point_kernel.py)
 
     @nn.compact
     def __call__(self, points):  # [B, K, 7] eq. 9 points, or their factored RangeScan
@@ -57,6 +59,15 @@ class PointNet(nn.Module):
             along = jnp.concatenate([rays[:, :3], jnp.ones_like(zeros), zeros, zeros, zeros], -1)  # u_k
             fixed = jnp.concatenate([jnp.zeros_like(rays[:, :3]), zeros, rays[:, 3:]], -1)  # v_k
             slope = first(along) - first(jnp.zeros_like(along))
+            if self.kernel == "pallas":
+                # The same modules in the same order as below, so the params are the same tree;
+                # a one-row probe creates (at init) and binds them, the kernel does the work.
+                second, norm = nn.Dense(self.hidden[1]), nn.LayerNorm()
+                norm(second(jnp.zeros((1, self.hidden[0]), jnp.float32)))
+                w, ln = second.variables["params"], norm.variables["params"]
+                pooled = point_kernel.pooled_points(points.rho, slope, first(fixed), w["kernel"], w["bias"],
+                                                    ln["scale"], ln["bias"], norm.epsilon)
+                return nn.Dense(self.token)(pooled)
             x = nn.elu(points.rho[..., None].astype(self.dtype) * slope + first(fixed))
         else:
             x = nn.elu(first(points.astype(self.dtype)))
@@ -83,7 +94,7 @@ class Estimator(nn.Module):
     @nn.compact
     def __call__(self, points, history, memory) -> EstimatorOutput:
         c = self.cfg
-        lidar_token = PointNet(c.point_hidden, c.token, c.point_dtype)(points)
+        lidar_token = PointNet(c.point_hidden, c.token, c.point_dtype, c.point_kernel)(points)
         tokens = jnp.stack([lidar_token, ProprioTCN(c.tcn_channels, c.token)(history)], 1)
         tokens = tokens + self.param("token_embedding", nn.initializers.normal(0.02), (2, c.token))
         attended = nn.MultiHeadDotProductAttention(num_heads=c.attention_heads)(nn.LayerNorm()(tokens))

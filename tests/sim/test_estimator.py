@@ -126,3 +126,61 @@ def test_the_factored_scan_is_the_eq9_points_and_gives_the_same_estimate(vision_
     g_factored, g_dense = (jax.grad(lambda p, x=x: jnp.sum(apply(p, x).position))(params) for x in (scan, points))
     for a, b in zip(jax.tree_util.tree_leaves(g_factored), jax.tree_util.tree_leaves(g_dense)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-5)
+
+
+def test_the_pallas_point_kernel_gives_the_xla_estimate_and_gradients(vision_env):
+    # [env.estimator] point_kernel = "pallas" runs the per-point chain as one kernel (Pallas's
+    # interpreter here, Triton on a GPU): the same params give the same estimate, its gradient is
+    # the jnp path's, lanes grouped by vmap (the actor pool's opponent groups) work, and the
+    # padding of the 96 rays to the kernel's 128-point chunks never wins the max.
+    import dataclasses
+
+    from sim import point_kernel
+
+    lidar = vision_env.lidar
+    codes = jax.random.randint(jax.random.PRNGKey(3), (3, SMALL_LIDAR.rays), 0, 256).astype(jnp.uint8)
+    scan = lidar.scan_codes(codes)
+    assert SMALL_LIDAR.rays % point_kernel.CHUNK
+    xla = estimator.EstimatorConfig()
+    pallas = dataclasses.replace(xla, point_kernel="pallas")
+    params = estimator.init(xla, jax.random.PRNGKey(0), SMALL_LIDAR.rays, 10)
+    assert jax.tree_util.tree_structure(estimator.init(pallas, jax.random.PRNGKey(0), SMALL_LIDAR.rays, 10)) == \
+        jax.tree_util.tree_structure(params)
+    history = jax.random.normal(jax.random.PRNGKey(2), (3, 10, 33))
+    memory = jax.random.normal(jax.random.PRNGKey(4), (3, xla.gru))
+
+    def apply(cfg, p, s=scan):
+        return estimator.Estimator(cfg).apply(p, s, history, memory)
+
+    for a, b in zip(apply(pallas, params), apply(xla, params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    g_pallas, g_xla = (jax.grad(lambda p, c=c: jnp.sum(apply(c, p).position))(params) for c in (pallas, xla))
+    for a, b in zip(jax.tree_util.tree_leaves(g_pallas), jax.tree_util.tree_leaves(g_xla)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-5)
+
+    # Two param groups over lane blocks, as rollout.act does with `groups`.
+    two = jax.tree_util.tree_map(lambda x: jnp.stack([x, 1.3 * x]), params)
+    rho2 = jnp.stack([scan.rho, scan.rho[::-1]])
+    grouped = jax.vmap(lambda p, r, c: estimator.Estimator(pallas).apply(
+        p, scan._replace(rho=r), history, memory).latent, in_axes=(0, 0, None))(two, rho2, None)
+    for g in range(2):
+        one = estimator.Estimator(xla).apply(jax.tree_util.tree_map(lambda x, g=g: x[g], two),
+                                             scan._replace(rho=rho2[g]), history, memory).latent
+        np.testing.assert_allclose(np.asarray(grouped[g]), np.asarray(one), rtol=1e-4, atol=1e-5)
+
+    # The kernel alone: a pooled max that only padding could have reached stays a real point's.
+    rng = np.random.default_rng(0)
+    rho = jnp.asarray(rng.uniform(0, 1, (2, 96)), jnp.float32)
+    slope, fixed = (jnp.asarray(rng.normal(size=(96, 32)), jnp.float32) for _ in range(2))
+    w, b = jnp.asarray(rng.normal(size=(32, 64)) / 6, jnp.float32), jnp.zeros(64, jnp.float32)
+    scale, bias = jnp.ones(64, jnp.float32), jnp.zeros(64, jnp.float32)
+    out = point_kernel.pooled_points(rho, slope, fixed, w, b, scale, bias, 1e-6)
+    ref = point_kernel.reference(rho, slope, fixed, w, b, scale, bias, 1e-6)
+    np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-5, atol=1e-5)
+
+    with pytest.raises(ValueError, match="point_kernel"):
+        estimator.EstimatorConfig(point_kernel="triton")
+    with pytest.raises(ValueError, match="two point_hidden layers"):
+        estimator.EstimatorConfig(point_kernel="pallas", point_hidden=(32, 64, 64))
+    with pytest.raises(ValueError, match="two point_hidden layers"):
+        estimator.EstimatorConfig(point_kernel="pallas", point_dtype="bfloat16")

@@ -1,0 +1,97 @@
+"""The PointNet's per-point chain as one Pallas kernel (issue 30, item 4; `[env.estimator]
+point_kernel = "pallas"`).
+
+    pooled = max over points k of LayerNorm(elu(elu(rho_k * slope_k + fixed_k) @ W + b))
+
+The XLA path materialises every point's activations, [agents, 3600, 64] floats, between the
+layers. At 8192 agents one pass over them is 7.5 GB, and the chain makes several passes, so the
+estimator is bound by memory traffic (RESULTS.md, issue 30). This kernel keeps a chunk of one
+agent's points on chip at a time and reads only the ranges. `slope` and `fixed` are the first
+layer's factored form (sim/estimator.py PointNet), shared by all agents.
+
+Forward only: the gradient is the jnp reference's (`jax.custom_vjp`), so training through it
+costs what the XLA path costs. On CPU the kernel runs in Pallas's interpreter (tests); on a GPU
+it lowers through Triton.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+CHUNK = 128
+"""Points per inner step: a [CHUNK, 32] x [32, 64] product, a power of two as Triton wants."""
+
+
+def _elu(x):
+    return jnp.where(x > 0, x, jnp.exp(jnp.minimum(x, 0.0)) - 1.0)
+
+
+def _layer_norm(x, scale, bias, eps):
+    # flax.linen.LayerNorm's defaults: fast variance E[x^2] - E[x]^2, clipped at zero.
+    mean = jnp.mean(x, axis=-1, keepdims=True)
+    var = jnp.maximum(jnp.mean(x * x, axis=-1, keepdims=True) - mean * mean, 0.0)
+    return (x - mean) * jax.lax.rsqrt(var + eps) * scale + bias
+
+
+def reference(rho, slope, fixed, w, b, scale, bias, eps):
+    """rho [A, K], slope and fixed [K, C1], w [C1, C2] -> [A, C2]; the XLA path's maths."""
+    h = _elu(rho[..., None] * slope + fixed)
+    return jnp.max(_layer_norm(_elu(h @ w + b), scale, bias, eps), axis=-2)
+
+
+def _fused(rho, slope, fixed, w, b, scale, bias, eps):
+    agents, points = rho.shape
+    padded = pl.cdiv(points, CHUNK) * CHUNK
+    rho = jnp.pad(rho, ((0, 0), (0, padded - points)))
+    slope = jnp.pad(slope, ((0, padded - points), (0, 0)))
+    fixed = jnp.pad(fixed, ((0, padded - points), (0, 0)))
+    c1, c2 = w.shape
+
+    def kernel(rho_ref, slope_ref, fixed_ref, w_ref, b_ref, scale_ref, bias_ref, out_ref):
+        w_, b_, scale_, bias_ = w_ref[...], b_ref[...], scale_ref[...], bias_ref[...]
+
+        def chunk(i, running_max):
+            start = pl.multiple_of(i * CHUNK, CHUNK)
+            r = rho_ref[0, pl.ds(start, CHUNK)]
+            h = _elu(r[:, None] * slope_ref[pl.ds(start, CHUNK), :] + fixed_ref[pl.ds(start, CHUNK), :])
+            y = _layer_norm(_elu(pl.dot(h, w_) + b_[None, :]), scale_[None, :], bias_[None, :], eps)
+            index = start + jax.lax.broadcasted_iota(jnp.int32, (CHUNK, c2), 0)
+            y = jnp.where(index < points, y, -jnp.inf)  # the padding never wins the max
+            return jnp.maximum(running_max, jnp.max(y, axis=0))
+
+        out_ref[0, :] = jax.lax.fori_loop(0, padded // CHUNK, chunk, jnp.full((c2,), -jnp.inf, jnp.float32))
+
+    whole = lambda shape: pl.BlockSpec(shape, lambda a: (0,) * len(shape))  # noqa: E731
+    return pl.pallas_call(
+        kernel,
+        out_shape=jax.ShapeDtypeStruct((agents, c2), jnp.float32),
+        grid=(agents,),
+        in_specs=[pl.BlockSpec((1, padded), lambda a: (a, 0)), whole((padded, c1)), whole((padded, c1)),
+                  whole((c1, c2)), whole((c2,)), whole((c2,)), whole((c2,))],
+        out_specs=pl.BlockSpec((1, c2), lambda a: (a, 0)),
+        interpret=jax.default_backend() == "cpu",
+    )(rho, slope, fixed, w, b, scale, bias)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
+def pooled_points(rho, slope, fixed, w, b, scale, bias, eps):
+    """rho [..., K] -> the max-pooled per-point features [..., C2] (float32)."""
+    lead = rho.shape[:-1]
+    args = [x.astype(jnp.float32) for x in (rho.reshape(-1, rho.shape[-1]), slope, fixed, w, b, scale, bias)]
+    return _fused(*args, eps).reshape(*lead, w.shape[1])
+
+
+def _forward(rho, slope, fixed, w, b, scale, bias, eps):
+    return pooled_points(rho, slope, fixed, w, b, scale, bias, eps), (rho, slope, fixed, w, b, scale, bias)
+
+
+def _backward(eps, saved, cotangent):
+    _, vjp = jax.vjp(lambda *a: reference(*a, eps), *saved)
+    return vjp(cotangent)
+
+
+pooled_points.defvjp(_forward, _backward)

@@ -45,7 +45,8 @@ def reference(rho, slope, fixed, w, b, scale, bias, eps):
 
 def _fused(rho, slope, fixed, w, b, scale, bias, eps):
     agents, points = rho.shape
-    padded = pl.cdiv(points, CHUNK) * CHUNK
+    # Triton wants every block dimension a power of two; the loop stops at the last real chunk.
+    padded, chunks = max(pl.next_power_of_2(points), CHUNK), pl.cdiv(points, CHUNK)
     rho = jnp.pad(rho, ((0, 0), (0, padded - points)))
     slope = jnp.pad(slope, ((0, padded - points), (0, 0)))
     fixed = jnp.pad(fixed, ((0, padded - points), (0, 0)))
@@ -63,7 +64,7 @@ def _fused(rho, slope, fixed, w, b, scale, bias, eps):
             y = jnp.where(index < points, y, -jnp.inf)  # the padding never wins the max
             return jnp.maximum(running_max, jnp.max(y, axis=0))
 
-        out_ref[0, :] = jax.lax.fori_loop(0, padded // CHUNK, chunk, jnp.full((c2,), -jnp.inf, jnp.float32))
+        out_ref[0, :] = jax.lax.fori_loop(0, chunks, chunk, jnp.full((c2,), -jnp.inf, jnp.float32))
 
     whole = lambda shape: pl.BlockSpec(shape, lambda a: (0,) * len(shape))  # noqa: E731
     return pl.pallas_call(

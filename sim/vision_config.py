@@ -35,7 +35,8 @@ class EstimatorConfig:
     point_kernel: str = "xla"
     """How the env's factored scan goes through the PointNet's per-point layers: "xla" (jnp ops)
     or "pallas", one fused kernel that keeps each point's activations on chip (sim/point_kernel.py;
-    forward only, its gradient is the jnp path's). "pallas" needs two per-point layers and float32.
+    forward only, its gradient is the jnp path's). "pallas" needs two per-point layers, each a
+    power of two wide, and float32.
     Same params, same function to float rounding; not yet measured on a card (RESULTS.md)."""
 
     def __post_init__(self):
@@ -43,9 +44,12 @@ class EstimatorConfig:
             raise ValueError(f"estimator point_dtype must be 'float32' or 'bfloat16', not {self.point_dtype!r}")
         if self.point_kernel not in ("xla", "pallas"):
             raise ValueError(f"estimator point_kernel must be 'xla' or 'pallas', not {self.point_kernel!r}")
-        if self.point_kernel == "pallas" and (len(self.point_hidden) != 2 or self.point_dtype != "float32"):
-            raise ValueError("estimator point_kernel = 'pallas' needs two point_hidden layers and "
-                             f"point_dtype = 'float32', not {self.point_hidden} and {self.point_dtype!r}")
+        if self.point_kernel == "pallas" and (
+                len(self.point_hidden) != 2 or self.point_dtype != "float32"
+                or any(w < 16 or w & (w - 1) for w in self.point_hidden)):
+            raise ValueError("estimator point_kernel = 'pallas' needs two point_hidden layers, each a power of "
+                             f"two >= 16 (Triton's blocks), and point_dtype = 'float32', not {self.point_hidden} "
+                             f"and {self.point_dtype!r}")
 
     @property
     def actor_extra(self) -> int:

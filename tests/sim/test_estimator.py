@@ -132,7 +132,7 @@ def test_the_pallas_point_kernel_gives_the_xla_estimate_and_gradients(vision_env
     # [env.estimator] point_kernel = "pallas" runs the per-point chain as one kernel (Pallas's
     # interpreter here, Triton on a GPU): the same params give the same estimate, its gradient is
     # the jnp path's, lanes grouped by vmap (the actor pool's opponent groups) work, and the
-    # padding of the 96 rays to the kernel's 128-point chunks never wins the max.
+    # padding of the 96 rays to the kernel's 128-point block never wins the max.
     import dataclasses
 
     from sim import point_kernel
@@ -168,10 +168,10 @@ def test_the_pallas_point_kernel_gives_the_xla_estimate_and_gradients(vision_env
                                              scan._replace(rho=rho2[g]), history, memory).latent
         np.testing.assert_allclose(np.asarray(grouped[g]), np.asarray(one), rtol=1e-4, atol=1e-5)
 
-    # The kernel alone: a pooled max that only padding could have reached stays a real point's.
+    # The kernel alone over several chunks (300 points: three chunks in a 512-point block).
     rng = np.random.default_rng(0)
-    rho = jnp.asarray(rng.uniform(0, 1, (2, 96)), jnp.float32)
-    slope, fixed = (jnp.asarray(rng.normal(size=(96, 32)), jnp.float32) for _ in range(2))
+    rho = jnp.asarray(rng.uniform(0, 1, (2, 300)), jnp.float32)
+    slope, fixed = (jnp.asarray(rng.normal(size=(300, 32)), jnp.float32) for _ in range(2))
     w, b = jnp.asarray(rng.normal(size=(32, 64)) / 6, jnp.float32), jnp.zeros(64, jnp.float32)
     scale, bias = jnp.ones(64, jnp.float32), jnp.zeros(64, jnp.float32)
     out = point_kernel.pooled_points(rho, slope, fixed, w, b, scale, bias, 1e-6)
@@ -184,3 +184,5 @@ def test_the_pallas_point_kernel_gives_the_xla_estimate_and_gradients(vision_env
         estimator.EstimatorConfig(point_kernel="pallas", point_hidden=(32, 64, 64))
     with pytest.raises(ValueError, match="two point_hidden layers"):
         estimator.EstimatorConfig(point_kernel="pallas", point_dtype="bfloat16")
+    with pytest.raises(ValueError, match="power of two"):
+        estimator.EstimatorConfig(point_kernel="pallas", point_hidden=(48, 64))

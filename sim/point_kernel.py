@@ -59,7 +59,7 @@ def _fused(rho, slope, fixed, w, b, scale, bias, eps):
             start = pl.multiple_of(i * CHUNK, CHUNK)
             r = rho_ref[0, pl.ds(start, CHUNK)]
             h = _elu(r[:, None] * slope_ref[pl.ds(start, CHUNK), :] + fixed_ref[pl.ds(start, CHUNK), :])
-            y = _layer_norm(_elu(pl.dot(h, w_) + b_[None, :]), scale_[None, :], bias_[None, :], eps)
+            y = _layer_norm(_elu(jnp.dot(h, w_) + b_[None, :]), scale_[None, :], bias_[None, :], eps)
             index = start + jax.lax.broadcasted_iota(jnp.int32, (CHUNK, c2), 0)
             y = jnp.where(index < points, y, -jnp.inf)  # the padding never wins the max
             return jnp.maximum(running_max, jnp.max(y, axis=0))

@@ -20,6 +20,11 @@ Writes OUT/summary.json (per run and pooled per arm: outcome counts, rates with 
 intervals, mean speeds, the trainer's metrics at the common iteration) and OUT/<arm>_s<seed>/
 {metrics.jsonl, outcomes.json, train.log, outcomes.log}; `--pack FILE` tars all of it but the
 checkpoints (what a device call can bring back).
+
+`--resume` continues the runs OUT already holds (each from its newest checkpoint pair; the same
+arms, seeds, profile and --num-envs, or it refuses), so a run can grow over several calls, with
+`--max-iterations` keeping the arms level. benchmarks/ab_state.sh carries that state between
+machines.
 """
 
 from __future__ import annotations
@@ -82,6 +87,25 @@ def last_metrics(run_dir: pathlib.Path) -> dict | None:
     return json.loads(lines[-1]) if lines else None
 
 
+def resume_point(run_dir: pathlib.Path, command: dict, resume: bool) -> int:
+    """The iteration a run continues from (0: it starts fresh). Refuses to mix settings: a run
+    folder that holds checkpoints is continued only under --resume and with the same arm, seed,
+    overrides, profile and --num-envs as the call that wrote it."""
+    reached = iterations_of(run_dir)
+    if not reached:
+        return 0
+    if not resume:
+        raise SystemExit(f"{run_dir} already holds checkpoints (up to iteration {max(reached)}): pass --resume "
+                         "to continue it, or choose another --out")
+    path = run_dir / "command.json"
+    previous = json.loads(path.read_text()) if path.is_file() else {}
+    changed = [k for k in command if previous.get(k) != command[k]]
+    if changed:
+        raise SystemExit(f"--resume: {run_dir} was trained with other settings ({', '.join(changed)}: "
+                         f"{[previous.get(k) for k in changed]} then, {[command[k] for k in changed]} now)")
+    return max(reached)
+
+
 def stop_all(procs: dict[str, subprocess.Popen], grace_s: float) -> None:
     for p in procs.values():
         if p.poll() is None:
@@ -139,6 +163,9 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=1024, help="whole episodes per run (one per lane)")
     parser.add_argument("--mps", action="store_true", help="run the processes under a CUDA MPS daemon of their own")
     parser.add_argument("--memory", type=float, default=0.9, help="the share of the card's memory all runs split")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the runs OUT already holds from their newest checkpoint pair (same arms, "
+                             "seeds, profile and --num-envs); runs it lacks start fresh")
     parser.add_argument("--pack", help="write a tar.gz of OUT without checkpoints here (also every 90 s of "
                                         "training, so a call cut short still brings the curves back)")
     args = parser.parse_args(argv)
@@ -152,6 +179,12 @@ def main(argv=None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {f"{arm}_s{seed}": (arm, seed) for arm in arms for seed in args.seeds}
+    commands = {name: {"arm": arm, "seed": seed, "overrides": [*args.common, *arms[arm]], "config": args.config,
+                       "num_envs": args.num_envs} for name, (arm, seed) in runs.items()}
+    resumed = {name: resume_point(out / name, commands[name], args.resume) for name in runs}
+    for name, iteration in resumed.items():
+        if iteration:
+            print(f"{name}: resuming at iteration {iteration}", flush=True)
 
     env = dict(os.environ, PYTHONUNBUFFERED="1", XLA_PYTHON_CLIENT_MEM_FRACTION=f"{args.memory / len(runs):.3f}")
     daemon = None
@@ -170,10 +203,9 @@ def main(argv=None) -> int:
             cmd = [sys.executable, "-m", "services.cli", "train-fused", "--config", args.config,
                    "--run-dir", str(run_dir), "--seed", str(seed), "--num-envs", str(args.num_envs),
                    "--checkpoint-every", str(args.checkpoint_every), "--iterations", str(args.max_iterations),
-                   "--no-progress", *sets]
-            (run_dir / "command.json").write_text(json.dumps({"arm": arm, "seed": seed, "overrides": [*args.common, *arms[arm]],
-                                                              "argv": cmd}, indent=1))
-            log = open(run_dir / "train.log", "w")
+                   "--no-progress", *(["--resume"] if resumed[name] else []), *sets]
+            (run_dir / "command.json").write_text(json.dumps({**commands[name], "argv": cmd}, indent=1))
+            log = open(run_dir / "train.log", "a" if resumed[name] else "w")
             procs[name] = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
                                            start_new_session=True)
         train_until = start + args.budget_s - args.eval_reserve_s

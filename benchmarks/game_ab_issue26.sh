@@ -2,7 +2,7 @@
 # Issue 26's first A/B of the game's settings (benchmarks/game_ab.py): arms of the fused trainer
 # side by side on one card, flat arena, privileged, 2048 envs each, every first episode at a
 # random step. Eight runs per device call, after benchmarks/gpu_session.sh:
-#   [SEEDS="0 1"] [EVAL_RESERVE_S=130] bash benchmarks/game_ab_issue26.sh quick|pair|c|a|b|all OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
+#   [SEEDS="0 1"] [EVAL_RESERVE_S=130] bash benchmarks/game_ab_issue26.sh quick|pair|c|d|a|b|all OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
 # Set a: baseline, lambda 0.5, std cap 1.2, the combination (lambda 0.5, DC motor, std cap,
 # collision termination). Set b: lambda 0.25, IsaacLab's DC motor, collision termination, a 15 m
 # arena. a and b run seeds 0 and 1 (4 arms x 2 seeds); all runs the eight arms once per seed in
@@ -11,8 +11,12 @@
 # pair runs only the baseline and that combination (for a call with less device time left). MAX_ITERATIONS: another call's common iteration, so that calls compare at
 # equal iterations. OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs
 # (no checkpoints).
+# To continue runs in a later call (game_ab.py --resume; the same set, seeds and arms):
+# RESUME=1 on the machine that ran them (its /tmp keeps them), or RESUME_FROM=DIR with the parts
+# that KEEP_STATE=1 left in OUT_DIR (benchmarks/ab_state.sh; two runs fit one call's carry).
+# ONLY="ARM ..." keeps the named arms of the set.
 set -uo pipefail
-set_name=$1 out=$2 budget=${3:-545} iterations=${4:-100000}
+set_name=$1 out=$2 prev= budget=${3:-545} iterations=${4:-100000}
 seeds=${SEEDS:-}
 both() {  # KEY=VALUE for both roles' reward weights
   echo "env.reward.predator.$1 env.reward.prey.$1"
@@ -43,18 +47,54 @@ set_c=(--arm prey_lambda_0.5 env.reward.prey.instinct_lambda_s_per_m=0.5
        --arm prey_instinct_14 env.reward.prey.instinct=14.0
        --arm lambda_0.5 $(both instinct_lambda_s_per_m=0.5)
        --arm arena_15m env.arena.half_size_m=7.5)
+# Set d (after quick and c: in every uncapped run the losing role's action std climbs to 2.4-3.0,
+# with actions clipped at +-1, while the winner's stays ~1.7): stop that climb, alone and with
+# the two settings that brought the prey win near the paper's (prey instinct 14, the DC motor).
+# shellcheck disable=SC2046,SC2086
+set_d=(--arm std_cap_1.2 ppo.max_action_std=1.2
+       --arm prey14_std_cap env.reward.prey.instinct=14.0 ppo.max_action_std=1.2
+       --arm motor_std_cap $motor ppo.max_action_std=1.2
+       --arm entropy_0.001 ppo.entropy_coef=0.001)
 case $set_name in
   quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
   pair) arms=("${set_pair[@]}") seeds=${seeds:-0} ;;
   c) arms=("${set_c[@]}") seeds=${seeds:-0} ;;
+  d) arms=("${set_d[@]}") seeds=${seeds:-0} ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, a, b or all" >&2; exit 2 ;;
 esac
+if [[ -n ${ONLY:-} ]]; then  # keep the named arms only
+  kept=() keep=0
+  for word in "${arms[@]}"; do
+    if [[ $prev == --arm ]]; then
+      keep=0
+      for name in $ONLY; do [[ $word == "$name" ]] && keep=1; done
+      ((keep)) && kept+=(--arm "$word")
+    elif [[ $word != --arm ]] && ((keep)); then
+      kept+=("$word")
+    fi
+    prev=$word
+  done
+  ((${#kept[@]})) || { echo "ONLY=$ONLY names no arm of set $set_name" >&2; exit 2; }
+  arms=("${kept[@]}")
+fi
 tag="${set_name}_s${seeds// /}"
+resume=()
+if [[ -n ${RESUME_FROM:-} ]]; then
+  bash benchmarks/ab_state.sh unpack "$RESUME_FROM" "/tmp/ab_$tag" || exit 1
+  resume=(--resume)
+elif [[ -n ${RESUME:-} ]]; then
+  resume=(--resume)
+fi
 # shellcheck disable=SC2086
 python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-reserve-s "${EVAL_RESERVE_S:-130}" \
-  --num-envs 2048 --seeds $seeds --mps \
+  --num-envs 2048 --seeds $seeds --mps "${resume[@]}" \
   --max-iterations "$iterations" --common env.random_episode_start=true "${arms[@]}" \
   --pack "$out/ab_$tag.tar.gz"
+rc=$?
+if [[ -n ${KEEP_STATE:-} ]]; then
+  bash benchmarks/ab_state.sh pack "/tmp/ab_$tag" "$out" || rc=1
+fi
+exit $rc

@@ -57,8 +57,8 @@ class TrainSection:
     """Run both roles' PPO updates as one update vmapped over the role axis (their networks and
     batches have the same shapes), so that each SGD step launches one set of kernels for the two
     roles instead of two sets one after the other (issue 30, item 5). The maths is the same per
-    role. Off until a card shows it pays: on this CPU the update alone is 7% slower vmapped
-    (RESULTS.md); benchmarks/role_updates.py compares the two."""
+    role. Off: it does not pay. The update alone is 7% slower vmapped on this CPU and the same
+    speed (0.998x) on an H100 at 4096 envs (RESULTS.md; benchmarks/role_updates.py)."""
 
 
 

@@ -5,19 +5,23 @@ import json
 import sys
 import tarfile
 
+import pytest
+
 from tests.league_db.conftest import ROOT
 
 
-def test_an_arm_trains_plays_whole_episodes_at_the_common_iteration_and_packs_without_checkpoints(tmp_path):
+def test_an_arm_trains_plays_whole_episodes_at_the_common_iteration_packs_without_checkpoints_and_resumes(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import game_ab
 
     out, packed = tmp_path / "ab", tmp_path / "ab.tar.gz"
     arm = ["isaaclab_motor_capped", "env.actuators.kp=25.0", "env.actuators.torque_limit_nm=[23.5,23.5,23.5]",
            "env.actuators.velocity_limit_rad_s=30.0", "ppo.max_action_std=1.2"]
-    rc = game_ab.main(["--out", str(out), "--budget-s", "900", "--eval-reserve-s", "400", "--num-envs", "4",
-                       "--seeds", "0", "--checkpoint-every", "2", "--max-iterations", "2", "--episodes", "4",
-                       "--common", "env.random_episode_start=true", "--arm", *arm, "--pack", str(packed)])
+    args = lambda iterations, *extra: ["--out", str(out), "--budget-s", "900", "--eval-reserve-s", "400",  # noqa: E731
+                                       "--num-envs", "4", "--seeds", "0", "--checkpoint-every", "2",
+                                       "--max-iterations", str(iterations), "--episodes", "4",
+                                       "--common", "env.random_episode_start=true", *extra]
+    rc = game_ab.main(args(2, "--arm", *arm, "--pack", str(packed)))
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["common_iteration"] == 2 and list(summary["runs"]) == ["isaaclab_motor_capped_s0"]
@@ -34,3 +38,19 @@ def test_an_arm_trains_plays_whole_episodes_at_the_common_iteration_and_packs_wi
         names = tar.getnames()
     assert "ab/summary.json" in names and "ab/isaaclab_motor_capped_s0/outcomes.json" in names
     assert not any("/checkpoints" in n for n in names)
+
+    # A second call continues the run from its pair at iteration 2, and only with the same settings.
+    with pytest.raises(SystemExit, match="pass --resume"):
+        game_ab.main(args(4, "--arm", *arm))
+    with pytest.raises(SystemExit, match="other settings .overrides"):
+        game_ab.main(args(4, "--resume", "--arm", *arm, "ppo.entropy_coef=0.001"))
+    assert game_ab.main(args(4, "--resume", "--arm", *arm)) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["common_iteration"] == 4 and summary["runs"]["isaaclab_motor_capped_s0"]["last_iteration"] == 4
+    command = json.loads((out / "isaaclab_motor_capped_s0" / "command.json").read_text())
+    assert "--resume" in command["argv"]
+    rows = [json.loads(line) for line in (out / "isaaclab_motor_capped_s0" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]  # from the pair at 2: a fresh start would log 1, 2 again
+    assert rows[-1]["env_steps"] == 4 * rows[0]["env_steps"]
+    log = (out / "isaaclab_motor_capped_s0" / "train.log").read_text()
+    assert '"iteration": 2,' in log and '"iteration": 4,' in log  # appended, not replaced

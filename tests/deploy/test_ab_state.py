@@ -1,0 +1,99 @@
+"""Issue 26's A/B runs continued over device calls, without a card: benchmarks/ab_state.sh packs
+each run's newest checkpoint pair (and its curves) into parts and unpacks them only whole, and
+benchmarks/game_ab_issue26.sh passes --resume, keeps the named arms and packs the state when asked."""
+
+import os
+import subprocess
+
+from tests.league_db.conftest import ROOT
+
+STATE = ROOT / "benchmarks" / "ab_state.sh"
+
+
+def fake_ab_folder(root):
+    ab = root / "ab_d_s0"
+    for run, iterations in (("std_cap_1.2_s0", (10, 20, 192)), ("entropy_0.001_s0", (10, 20)), ("early_s0", ())):
+        d = ab / run
+        (d / "checkpoints").mkdir(parents=True)
+        (d / "command.json").write_text(f'{{"arm": "{run}"}}')
+        (d / "metrics.jsonl").write_text('{"iteration": 1}\n')
+        (d / "train.log").write_text("log\n")
+        for it in iterations:
+            for role in ("predator", "prey"):
+                path = d / "checkpoints" / f"iter-{it:08d}.{role}.ckpt"
+                path.write_bytes(os.urandom(64) + bytes(it))
+                path.with_name(path.name + ".sha256").write_text("digest\n")
+    return ab
+
+
+def bash(*args, cwd, env=None):
+    return subprocess.run(["bash", *map(str, args)], cwd=cwd, capture_output=True, text=True, env=env)
+
+
+def test_state_holds_each_runs_newest_pair_and_unpacks_only_whole_and_under_its_own_name(tmp_path):
+    ab = fake_ab_folder(tmp_path / "machine1")
+    parts = tmp_path / "returned"
+    run = bash(STATE, "pack", ab, parts, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "packed 2 run(s)" in run.stdout
+    assert (parts / "ab_state.sha256").is_file() and (parts / "ab_state.tar.part00").is_file()
+
+    target = tmp_path / "machine2" / "ab_d_s0"
+    run = bash(STATE, "unpack", parts, target, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    got = sorted(str(p.relative_to(target)) for p in target.rglob("*") if p.is_file())
+    want = sorted(
+        [f"{run}/{f}" for run in ("std_cap_1.2_s0", "entropy_0.001_s0") for f in ("command.json", "metrics.jsonl", "train.log")]
+        + [f"std_cap_1.2_s0/checkpoints/iter-00000192.{r}.ckpt{x}" for r in ("predator", "prey") for x in ("", ".sha256")]
+        + [f"entropy_0.001_s0/checkpoints/iter-00000020.{r}.ckpt{x}" for r in ("predator", "prey") for x in ("", ".sha256")])
+    assert got == want
+    for rel in want:
+        assert (target / rel).read_bytes() == (ab / rel).read_bytes()
+
+    run = bash(STATE, "unpack", parts, tmp_path / "machine3" / "ab_c_s0", cwd=tmp_path)
+    assert run.returncode == 1 and "not ab_c_s0" in run.stderr
+    with open(parts / "ab_state.tar.part00", "r+b") as f:
+        f.write(b"\xff")
+    run = bash(STATE, "unpack", parts, tmp_path / "machine4" / "ab_d_s0", cwd=tmp_path)
+    assert run.returncode == 1 and "do not match" in run.stderr
+    assert not (tmp_path / "machine4").exists()
+
+    empty = tmp_path / "empty" / "ab_x"
+    (empty / "run_s0").mkdir(parents=True)
+    run = bash(STATE, "pack", empty, tmp_path / "nothing", cwd=tmp_path)
+    assert run.returncode == 1 and "no run with a checkpoint pair" in run.stderr
+
+
+def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tmp_path):
+    # A stand-in python3 records game_ab.py's arguments and leaves a checkpoint behind.
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    record = tmp_path / "argv.txt"
+    (bin_dir / "python3").write_text(
+        "#!/usr/bin/env bash\n"
+        f'printf "%s\\n" "$@" > {record}\n'
+        'out=$(printf "%s\\n" "$@" | grep -A1 -x -- --out | tail -1)\n'
+        'mkdir -p "$out/std_cap_1.2_s0/checkpoints" && echo x > "$out/std_cap_1.2_s0/checkpoints/iter-00000010.prey.ckpt"\n')
+    (bin_dir / "python3").chmod(0o755)
+    out = tmp_path / "out"
+    out.mkdir()
+    tmp = tmp_path / "tmp"
+    env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", ONLY="std_cap_1.2 entropy_0.001",
+               RESUME="1", KEEP_STATE="1", SEEDS="0")
+    wrapper = ROOT / "benchmarks" / "game_ab_issue26.sh"
+    # The wrapper writes to /tmp/ab_<tag>; point it at this test's folder through a copy.
+    script = tmp_path / "wrapper.sh"
+    script.write_text(wrapper.read_text().replace("/tmp/ab_", f"{tmp}/ab_"))
+    run = bash(script, "d", out, 300, 190, cwd=ROOT, env=env)
+    assert run.returncode == 0, run.stderr + run.stdout
+    argv = record.read_text().split("\n")
+    arms = [argv[i + 1] for i, a in enumerate(argv) if a == "--arm"]
+    assert arms == ["std_cap_1.2", "entropy_0.001"]
+    assert argv[argv.index("std_cap_1.2") + 1] == "ppo.max_action_std=1.2"
+    assert argv[argv.index("entropy_0.001") + 1] == "ppo.entropy_coef=0.001"
+    assert "--resume" in argv and argv[argv.index("--max-iterations") + 1] == "190"
+    assert argv[argv.index("--out") + 1] == f"{tmp}/ab_d_s0"
+    assert (out / "ab_state.sha256").is_file() and (out / "ab_state.tar.part00").is_file()
+
+    run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
+    assert run.returncode == 2 and "names no arm" in run.stderr

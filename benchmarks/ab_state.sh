@@ -4,18 +4,29 @@
 # parts with a sha256 manifest. A fused privileged pair is ~18 MB: two runs and .whl_train fit
 # one call's 64 MiB carry; four runs (~73 MB) do not, so continue those on the warm machine,
 # whose /tmp keeps the folder, or carry two of them (game_ab_issue26.sh's ONLY).
-#   bash benchmarks/ab_state.sh pack AB_DIR OUT_DIR      -> OUT_DIR/ab_state.tar.partNN, ab_state.sha256
+#   bash benchmarks/ab_state.sh pack AB_DIR OUT_DIR [RUN ...]  -> OUT_DIR/ab_state.tar.partNN, ab_state.sha256
+#                                                    (RUN: a run folder's name; default every run)
 #   bash benchmarks/ab_state.sh unpack FROM_DIR AB_DIR   every part the manifest names, unchanged, or nothing
 # AB_DIR's own name is kept inside the parts: unpack refuses parts of a folder of another name.
 set -euo pipefail
 mode=${1:?pack or unpack} from=${2:?} to=${3:?}
+shift 3
 case $mode in
   pack)
     [[ -d $from ]] || { echo "no folder $from" >&2; exit 1; }
     parent=$(cd "$(dirname "$from")" && pwd) name=$(basename "$from")
     list=$(mktemp)
     trap 'rm -f "$list"' EXIT
-    for run in "$parent/$name"/*/; do
+    runs=()
+    if (($#)); then
+      for r in "$@"; do
+        [[ -d $parent/$name/$r ]] || { echo "$from has no run $r" >&2; exit 1; }
+        runs+=("$parent/$name/$r/")
+      done
+    else
+      runs=("$parent/$name"/*/)
+    fi
+    for run in "${runs[@]}"; do
       newest=$(ls "$run"checkpoints/iter-*.prey.ckpt 2>/dev/null | sort | tail -1) || true
       [[ -n $newest ]] || continue
       it=${newest##*/iter-} it=${it%%.*}

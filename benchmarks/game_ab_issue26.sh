@@ -94,7 +94,14 @@ python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-r
   --max-iterations "$iterations" --common env.random_episode_start=true "${arms[@]}" \
   --pack "$out/ab_$tag.tar.gz"
 rc=$?
-if [[ -n ${KEEP_STATE:-} ]]; then
-  bash benchmarks/ab_state.sh pack "/tmp/ab_$tag" "$out" || rc=1
+if [[ -n ${KEEP_STATE:-} ]]; then  # this call's runs only (the folder may hold more)
+  runs=() prev=
+  for word in "${arms[@]}"; do
+    if [[ $prev == --arm ]]; then
+      for seed in $seeds; do runs+=("${word}_s$seed"); done
+    fi
+    prev=$word
+  done
+  bash benchmarks/ab_state.sh pack "/tmp/ab_$tag" "$out" "${runs[@]}" || rc=1
 fi
 exit $rc

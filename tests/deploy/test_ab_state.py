@@ -58,6 +58,15 @@ def test_state_holds_each_runs_newest_pair_and_unpacks_only_whole_and_under_its_
     assert run.returncode == 1 and "do not match" in run.stderr
     assert not (tmp_path / "machine4").exists()
 
+    # Named runs only; a name the folder lacks is an error.
+    run = bash(STATE, "pack", ab, tmp_path / "one", "entropy_0.001_s0", cwd=tmp_path)
+    assert run.returncode == 0 and "packed 1 run(s)" in run.stdout, run.stderr
+    run = bash(STATE, "unpack", tmp_path / "one", tmp_path / "machine5" / "ab_d_s0", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert [p.name for p in (tmp_path / "machine5" / "ab_d_s0").iterdir()] == ["entropy_0.001_s0"]
+    run = bash(STATE, "pack", ab, tmp_path / "two", "nonesuch_s0", cwd=tmp_path)
+    assert run.returncode == 1 and "has no run nonesuch_s0" in run.stderr
+
     empty = tmp_path / "empty" / "ab_x"
     (empty / "run_s0").mkdir(parents=True)
     run = bash(STATE, "pack", empty, tmp_path / "nothing", cwd=tmp_path)
@@ -65,7 +74,8 @@ def test_state_holds_each_runs_newest_pair_and_unpacks_only_whole_and_under_its_
 
 
 def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tmp_path):
-    # A stand-in python3 records game_ab.py's arguments and leaves a checkpoint behind.
+    # A stand-in python3 records game_ab.py's arguments and leaves a checkpoint pair of one of
+    # the two runs it was given behind, beside an earlier call's run that is not this call's.
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     record = tmp_path / "argv.txt"
@@ -73,7 +83,9 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
         "#!/usr/bin/env bash\n"
         f'printf "%s\\n" "$@" > {record}\n'
         'out=$(printf "%s\\n" "$@" | grep -A1 -x -- --out | tail -1)\n'
-        'mkdir -p "$out/std_cap_1.2_s0/checkpoints" && echo x > "$out/std_cap_1.2_s0/checkpoints/iter-00000010.prey.ckpt"\n')
+        'mkdir -p "$out/std_cap_1.2_s0/checkpoints" "$out/entropy_0.001_s0" "$out/motor_std_cap_s0/checkpoints"\n'
+        'for run in std_cap_1.2_s0 motor_std_cap_s0; do for role in predator prey; do\n'
+        '  echo x > "$out/$run/checkpoints/iter-00000010.$role.ckpt"; done; done\n')
     (bin_dir / "python3").chmod(0o755)
     out = tmp_path / "out"
     out.mkdir()
@@ -94,6 +106,9 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     assert "--resume" in argv and argv[argv.index("--max-iterations") + 1] == "190"
     assert argv[argv.index("--out") + 1] == f"{tmp}/ab_d_s0"
     assert (out / "ab_state.sha256").is_file() and (out / "ab_state.tar.part00").is_file()
+    listing = subprocess.run(f"cat {out}/ab_state.tar.part* | tar -tf -", shell=True, capture_output=True, text=True)
+    runs = {name.split("/")[1] for name in listing.stdout.split()}
+    assert runs == {"std_cap_1.2_s0"}, listing.stdout  # not the earlier call's motor_std_cap_s0
 
     run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
     assert run.returncode == 2 and "names no arm" in run.stderr

@@ -47,14 +47,18 @@ set_c=(--arm prey_lambda_0.5 env.reward.prey.instinct_lambda_s_per_m=0.5
        --arm prey_instinct_14 env.reward.prey.instinct=14.0
        --arm lambda_0.5 $(both instinct_lambda_s_per_m=0.5)
        --arm arena_15m env.arena.half_size_m=7.5)
-# Set d (after quick and c: in every uncapped run the losing role's action std climbs to 2.4-3.0,
-# with actions clipped at +-1, while the winner's stays ~1.7): stop that climb, alone and with
-# the two settings that brought the prey win near the paper's (prey instinct 14, the DC motor).
+# Set d (after quick and c: in every uncapped run the losing role's action std climbs to 2.4-3.0
+# while the winner's stays ~1.7). Our actions are clipped at +-1, so noise past the clip costs
+# nothing and the entropy bonus wins; IsaacLab (the paper's stack) does not clip the policy's
+# actions (RslRlOnPolicyRunnerCfg.clip_actions = None), so there the reward's penalties see them.
+# Stop the climb with the cap, alone and with prey instinct 14 (the one arm where both ran), or
+# unclip the actions (action_clip 100: the joint targets still stop at the joint ranges), alone
+# and with IsaacLab's DC motor (the paper's Go2, both ways).
 # shellcheck disable=SC2046,SC2086
 set_d=(--arm std_cap_1.2 ppo.max_action_std=1.2
+       --arm no_action_clip env.actuators.action_clip=100.0
        --arm prey14_std_cap env.reward.prey.instinct=14.0 ppo.max_action_std=1.2
-       --arm motor_std_cap $motor ppo.max_action_std=1.2
-       --arm entropy_0.001 ppo.entropy_coef=0.001)
+       --arm isaaclab_like $motor env.actuators.action_clip=100.0)
 case $set_name in
   quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
   pair) arms=("${set_pair[@]}") seeds=${seeds:-0} ;;

@@ -83,14 +83,14 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
         "#!/usr/bin/env bash\n"
         f'printf "%s\\n" "$@" > {record}\n'
         'out=$(printf "%s\\n" "$@" | grep -A1 -x -- --out | tail -1)\n'
-        'mkdir -p "$out/std_cap_1.2_s0/checkpoints" "$out/entropy_0.001_s0" "$out/motor_std_cap_s0/checkpoints"\n'
-        'for run in std_cap_1.2_s0 motor_std_cap_s0; do for role in predator prey; do\n'
+        'mkdir -p "$out/std_cap_1.2_s0/checkpoints" "$out/no_action_clip_s0" "$out/isaaclab_like_s0/checkpoints"\n'
+        'for run in std_cap_1.2_s0 isaaclab_like_s0; do for role in predator prey; do\n'
         '  echo x > "$out/$run/checkpoints/iter-00000010.$role.ckpt"; done; done\n')
     (bin_dir / "python3").chmod(0o755)
     out = tmp_path / "out"
     out.mkdir()
     tmp = tmp_path / "tmp"
-    env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", ONLY="std_cap_1.2 entropy_0.001",
+    env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", ONLY="std_cap_1.2 no_action_clip",
                RESUME="1", KEEP_STATE="1", SEEDS="0")
     wrapper = ROOT / "benchmarks" / "game_ab_issue26.sh"
     # The wrapper writes to /tmp/ab_<tag>; point it at this test's folder through a copy.
@@ -100,15 +100,15 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     assert run.returncode == 0, run.stderr + run.stdout
     argv = record.read_text().split("\n")
     arms = [argv[i + 1] for i, a in enumerate(argv) if a == "--arm"]
-    assert arms == ["std_cap_1.2", "entropy_0.001"]
+    assert arms == ["std_cap_1.2", "no_action_clip"]
     assert argv[argv.index("std_cap_1.2") + 1] == "ppo.max_action_std=1.2"
-    assert argv[argv.index("entropy_0.001") + 1] == "ppo.entropy_coef=0.001"
+    assert argv[argv.index("no_action_clip") + 1] == "env.actuators.action_clip=100.0"
     assert "--resume" in argv and argv[argv.index("--max-iterations") + 1] == "190"
     assert argv[argv.index("--out") + 1] == f"{tmp}/ab_d_s0"
     assert (out / "ab_state.sha256").is_file() and (out / "ab_state.tar.part00").is_file()
     listing = subprocess.run(f"cat {out}/ab_state.tar.part* | tar -tf -", shell=True, capture_output=True, text=True)
     runs = {name.split("/")[1] for name in listing.stdout.split()}
-    assert runs == {"std_cap_1.2_s0"}, listing.stdout  # not the earlier call's motor_std_cap_s0
+    assert runs == {"std_cap_1.2_s0"}, listing.stdout  # not the earlier call's isaaclab_like_s0
 
     run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
     assert run.returncode == 2 and "names no arm" in run.stderr

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One chunk of a league run on the card (issue 26, item 4), after
 # `WHEELS=.whl_league bash benchmarks/gpu_session.sh` (python3 benchmarks/gpu_wheels.py league):
-#   [PROFILE=gpu] [CHECKPOINT_EVERY=250] bash benchmarks/league_chunk.sh OUT_DIR SECONDS [SEED_DIR]
+#   [PROFILE=gpu] [CHECKPOINT_EVERY=250] [LEAGUE_SET="SECTION.KEY=VALUE ..."] bash benchmarks/league_chunk.sh OUT_DIR SECONDS [SEED_DIR]
 #   bash benchmarks/league_chunk.sh receive CARRIED_DIR
 # The whole stack of the profile runs for SECONDS after its warm-up (benchmarks/deploy_gpu.py
 # --state), then goes down. Its state (league database and blobs, the learners' latest
@@ -17,6 +17,8 @@
 # The learners register a league checkpoint every CHECKPOINT_EVERY updates (default 250, ~3.5
 # min on an H100): every registered blob stays in the league and travels, and the hour's state
 # must come back in one call (8 files of <= 16 MiB: 6 parts, 90 MiB).
+# LEAGUE_SET: profile overrides for the whole run (e.g. the game settings issue 26's A/B picked),
+# kept in the state: a later chunk with other overrides is refused, so one hour is one setting.
 set -uo pipefail
 state=${LEAGUE_STATE:-/tmp/league_state} inbox=${LEAGUE_INBOX:-/tmp/league_in}  # (tests point these elsewhere)
 if [[ ${1:-} == receive ]]; then
@@ -41,8 +43,18 @@ if [[ ! -d $state/run ]]; then
     echo "resumed from $(wc -l < "$inbox/league.sha256") received part(s)"
   fi
 fi
+mkdir -p "$state"
+settings="${LEAGUE_SET:-}"
+if [[ -f $state/league_set.txt ]]; then
+  [[ $(cat "$state/league_set.txt") == "$settings" ]] || {
+    echo "this league was started with LEAGUE_SET=\"$(cat "$state/league_set.txt")\", not \"$settings\"" >&2; exit 1; }
+else
+  printf '%s' "$settings" > "$state/league_set.txt"
+fi
+sets=()
+for kv in $settings; do sets+=(--set "$kv"); done
 python3 benchmarks/deploy_gpu.py --profile "${PROFILE:-gpu}" --seconds "$seconds" --warmup-timeout 300 \
-  --set "learner.checkpoint_every=${CHECKPOINT_EVERY:-250}" --state "$state" > "$out/chunk.json"
+  --set "learner.checkpoint_every=${CHECKPOINT_EVERY:-250}" "${sets[@]}" --state "$state" > "$out/chunk.json"
 echo "deploy_gpu exit $?"
 # What travels: each learner's newest checkpoint (the league keeps every blob), the newest
 # recording, the last 200 lines of each log.

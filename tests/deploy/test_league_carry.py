@@ -97,3 +97,35 @@ def test_received_parts_resume_only_when_every_part_arrived(tmp_path):
     empty.mkdir()
     got = subprocess.run([*chunk, "receive", str(empty)], env=env, capture_output=True, text=True)
     assert got.returncode == 1 and "no league.tar.part*" in got.stderr
+
+
+def test_the_league_runs_with_its_overrides_and_refuses_other_ones_in_a_later_chunk(tmp_path):
+    # A stand-in python3 records deploy_gpu.py's arguments; the chunk then packs what it left.
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    record = tmp_path / "argv.txt"
+    (bin_dir / "python3").write_text(f'#!/usr/bin/env bash\nprintf "%s\\n" "$@" > {record}\necho "{{}}"\n')
+    (bin_dir / "python3").chmod(0o755)
+    state = tmp_path / "league_state"
+    env = {**os.environ, "LEAGUE_STATE": str(state), "LEAGUE_INBOX": str(tmp_path / "league_in"),
+           "PATH": f"{bin_dir}:{os.environ['PATH']}",
+           "LEAGUE_SET": "ppo.max_action_std=1.2 env.actuators.action_clip=100.0"}
+    chunk = ["bash", str(ROOT / "benchmarks/league_chunk.sh")]
+    out = tmp_path / "out"
+    out.mkdir()
+    first = subprocess.run([*chunk, str(out), "5"], env=env, capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert first.returncode == 0, first.stderr
+    argv = record.read_text().split("\n")
+    sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
+    assert sets == ["learner.checkpoint_every=250", "ppo.max_action_std=1.2", "env.actuators.action_clip=100.0"]
+    assert (out / "league.sha256").is_file()  # the state (with its overrides) is packed to travel
+    with tarfile.open(fileobj=open(out / "league.tar.part00", "rb")) as tar:
+        assert "./league_set.txt" in tar.getnames()
+
+    record.unlink()
+    again = subprocess.run([*chunk, str(out), "5"], env={**env, "LEAGUE_SET": "ppo.max_action_std=1.0"},
+                           capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert again.returncode == 1 and "was started with LEAGUE_SET" in again.stderr
+    assert not record.exists()  # nothing started
+    same = subprocess.run([*chunk, str(out), "5"], env=env, capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert same.returncode == 0 and record.exists(), same.stderr

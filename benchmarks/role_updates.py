@@ -26,7 +26,11 @@ from sim.networks import policy_params
 from sim.scene import ROLES
 
 
-def random_trajectory(trainer: fused.FusedTrainer, learners, seed: int = 0, done_rate: float = 0.02):
+def random_trajectory(trainer: fused.FusedTrainer, learners, seed: int = 0, done_rate: float = 0.02,
+                      terminated_share: float = 1.0):
+    """A trajectory of the rollout's shapes and dtypes, of random numbers (floats normal, the rest
+    zero), with episodes ending at `done_rate`, `terminated_share` of them terminated (the rest
+    truncated)."""
     params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
     state = jax.eval_shape(lambda k: trainer.env.reset(k, level_cap=trainer.env.initial_level), jax.random.PRNGKey(1))
     _, shapes = jax.eval_shape(trainer.rollout, params_by_role, state, jax.random.PRNGKey(2))
@@ -36,7 +40,8 @@ def random_trajectory(trainer: fused.FusedTrainer, learners, seed: int = 0, done
         jnp.asarray(rng.normal(size=leaf.shape), leaf.dtype) if jnp.issubdtype(leaf.dtype, jnp.floating)
         else jnp.zeros(leaf.shape, leaf.dtype) for leaf in leaves])
     done = jnp.asarray(rng.random(traj.terminated.shape) < done_rate, jnp.float32)
-    return traj.replace(terminated=done, truncated=done)
+    terminated = done if terminated_share >= 1.0 else done * (rng.random(done.shape) < terminated_share)
+    return traj.replace(terminated=terminated, truncated=done)
 
 
 def main(argv=None):

@@ -199,8 +199,10 @@ def test_both_roles_in_one_vmapped_update_match_two_sequential_updates():
     import jax.numpy as jnp
     import numpy as np
 
-    from sim.networks import policy_params
     from sim.scene import ROLES
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import role_updates
 
     cfg = load_toml(fused.FusedConfig, None, {"train.num_envs": 8, "train.horizon": 4})
     trainer = fused.FusedTrainer(cfg)
@@ -209,16 +211,7 @@ def test_both_roles_in_one_vmapped_update_match_two_sequential_updates():
     learners["prey"] = learners["prey"].replace(
         params={**learners["prey"].params, "actor": jax.tree_util.tree_map(lambda x: x * 1.5,
                                                                             learners["prey"].params["actor"])})
-    params_by_role = {role: policy_params(learners[role].params) for role in ROLES}
-    state_shape = jax.eval_shape(lambda k: trainer.env.reset(k, level_cap=trainer.env.initial_level), jax.random.PRNGKey(1))
-    _, traj_shape = jax.eval_shape(trainer.rollout, params_by_role, state_shape, jax.random.PRNGKey(2))
-    leaves, treedef = jax.tree_util.tree_flatten(traj_shape)
-    rng = np.random.default_rng(0)
-    traj = jax.tree_util.tree_unflatten(treedef, [
-        jnp.asarray(rng.normal(size=leaf.shape), leaf.dtype) if jnp.issubdtype(leaf.dtype, jnp.floating)
-        else jnp.zeros(leaf.shape, leaf.dtype) for leaf in leaves])
-    done = jnp.asarray(rng.random(traj.terminated.shape) < 0.2, jnp.float32)
-    traj = traj.replace(terminated=done * (rng.random(done.shape) < 0.5), truncated=done)
+    traj = role_updates.random_trajectory(trainer, learners, seed=0, done_rate=0.2, terminated_share=0.5)
     keys = list(jax.random.split(jax.random.PRNGKey(3), len(ROLES)))
 
     def updates(roles_together: bool):

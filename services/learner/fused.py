@@ -82,6 +82,9 @@ class FusedConfig:
             )
         if self.env.obs in observations.VISION_VARIANTS:
             self.estimator.training_envs(self.train.num_envs)  # raises when the envs do not split
+        if self.train.update_roles_together and self.ppo.roles_differ:
+            raise ValueError("train.update_roles_together runs both roles' updates as one, with one [ppo]: "
+                             "it cannot take [ppo.predator] / [ppo.prey] values that differ")
 
 
 class FusedTrainer:
@@ -101,7 +104,7 @@ class FusedTrainer:
 
     def init_learners(self, key):
         k = dict(zip(ROLES, jax.random.split(key, len(ROLES))))
-        return {role: ppo.init_learner(self.networks, self.cfg.ppo, k[role]) for role in ROLES}
+        return {role: ppo.init_learner(self.networks, self.cfg.ppo.for_role(role), k[role]) for role in ROLES}
 
     def init_estimator_optimizers(self, learners):
         """The estimator's own optimiser state per role ({} without vision)."""
@@ -131,13 +134,15 @@ class FusedTrainer:
 
     def _ppo_updates(self, learners, traj, keys) -> dict[str, tuple[ppo.LearnerState, dict]]:
         """Each role's (learner, metrics) after its PPO update on its side of the rollout."""
-        def update(learner, role_traj, key):
-            return ppo.update(learner, self.networks, role_traj, traj.terminated, traj.truncated, key, self.cfg.ppo)
+        def update(learner, role_traj, key, cfg):
+            return ppo.update(learner, self.networks, role_traj, traj.terminated, traj.truncated, key, cfg)
 
         if not self.cfg.train.update_roles_together:
-            return {role: update(learners[role], traj.roles[role], key) for role, key in zip(ROLES, keys)}
+            return {role: update(learners[role], traj.roles[role], key, self.cfg.ppo.for_role(role))
+                    for role, key in zip(ROLES, keys)}
         stack = lambda *xs: jnp.stack(xs)  # noqa: E731
-        stacked = jax.vmap(update)(
+        shared = self.cfg.ppo.for_role("predator")  # == the prey's: FusedConfig checks
+        stacked = jax.vmap(lambda learner, role_traj, key: update(learner, role_traj, key, shared))(
             jax.tree_util.tree_map(stack, *(learners[role] for role in ROLES)),
             jax.tree_util.tree_map(stack, *(traj.roles[role] for role in ROLES)),
             jnp.stack(keys),

@@ -25,6 +25,25 @@ from sim.networks import PolicyNetworks, gaussian_entropy, gaussian_log_prob, up
 
 
 @dataclasses.dataclass(frozen=True)
+class RolePPO:
+    """One role's departures from the shared [ppo] values: `[ppo.predator]` and `[ppo.prey]`
+    (e.g. `--set ppo.prey.entropy_coef=0.005`). Unset keeps the shared value. Only settings that
+    leave the batch's shape alone, the per-role levers of a league (issue 26)."""
+
+    learning_rate: float | None = None
+    entropy_coef: float | None = None
+    max_action_std: float | None = None
+    """An unset shared cap can be set per role; a set one cannot be lifted for one role."""
+
+    def __post_init__(self):
+        for name, lowest_ok in (("learning_rate", False), ("entropy_coef", True), ("max_action_std", False)):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and (value >= 0 if lowest_ok else value > 0)):
+                raise ValueError(f"ppo.<role>.{name} must be {'>= 0' if lowest_ok else 'positive'} (or unset), "
+                                 f"got {value}")
+
+
+@dataclasses.dataclass(frozen=True)
 class PPOConfig:
     gamma: float = 0.99
     """Discount."""
@@ -46,9 +65,25 @@ class PPOConfig:
     std without bound: 1.2 -> 8-13 over 680 vision iterations (RESULTS.md, issue 10). None keeps
     the paper's unbounded std."""
 
+    predator: RolePPO = RolePPO()
+    """[ppo.predator]: the predator's own values of the keys RolePPO names."""
+    prey: RolePPO = RolePPO()
+    """[ppo.prey]: the prey's own values of the keys RolePPO names."""
+
     def __post_init__(self):
         if self.max_action_std is not None and not self.max_action_std > 0:
             raise ValueError(f"ppo.max_action_std must be positive (or unset), got {self.max_action_std}")
+
+    def for_role(self, role: str) -> PPOConfig:
+        """The config one role's learner runs: the shared values with the role's own applied."""
+        if role not in ("predator", "prey"):
+            raise ValueError(f"role must be predator or prey, got {role!r}")
+        own = {k: v for k, v in dataclasses.asdict(getattr(self, role)).items() if v is not None}
+        return dataclasses.replace(self, predator=RolePPO(), prey=RolePPO(), **own)
+
+    @property
+    def roles_differ(self) -> bool:
+        return self.for_role("predator") != self.for_role("prey")
 
 
 @flax.struct.dataclass

@@ -128,6 +128,7 @@ class Learner:
         if role not in ("predator", "prey"):
             raise ValueError(f"--role must be predator or prey, got {role!r}")
         self.file, self.role, self.cfg = file, role, file.learner
+        self.ppo_cfg = file.ppo.for_role(role)  # [ppo] with this role's [ppo.<role>] applied
         self.run = file.run.name
         game = file.env.env_config()  # (also validates [env])
         self.sim_version = game.sim_version
@@ -170,7 +171,7 @@ class Learner:
         key, k = jax.random.split(state.key)
         k_ppo, k_est = jax.random.split(k)
         traj, terminated, truncated = compact.rebuild(self.layout, c, v)
-        learner, metrics = ppo.update(state.ppo, self.networks, traj, terminated, truncated, k_ppo, self.file.ppo)
+        learner, metrics = ppo.update(state.ppo, self.networks, traj, terminated, truncated, k_ppo, self.ppo_cfg)
         estimator_opt = state.estimator_opt
         if v is not None:
             vision = estimator_training.batch_of(self.networks, traj, compact.estimator_inputs(v), terminated, truncated)
@@ -182,7 +183,7 @@ class Learner:
     # --- state ---
 
     def initial_state(self):
-        template = ppo.init_learner(self.networks, self.file.ppo, jax.random.PRNGKey(self.cfg.seed))
+        template = ppo.init_learner(self.networks, self.ppo_cfg, jax.random.PRNGKey(self.cfg.seed))
         latest = checkpoint.latest(self.checkpoint_dir, "step-*.ckpt")
         if latest is None:
             return template, {"checkpoint_id": "", "env_steps": 0}

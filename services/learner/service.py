@@ -22,7 +22,6 @@ import queue
 import signal
 import threading
 import time
-
 from typing import Any, NamedTuple
 
 import jax

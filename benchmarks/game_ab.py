@@ -127,6 +127,14 @@ def pack(out: pathlib.Path, target: str) -> None:
     os.replace(tmp, target)
 
 
+def mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
 def pooled(results: list[dict]) -> dict:
     """Outcome counts of several runs (seeds) of one arm, summed, with their rates."""
     from sim.outcome import DECIDED, FALLS, PREY_WINS
@@ -267,8 +275,14 @@ def main(argv=None) -> int:
     for arm in arms:
         done = [outcomes[f"{arm}_s{s}"] for s in args.seeds if f"{arm}_s{s}" in outcomes]
         summary["arms"][arm] = pooled(done) if done else None
+        if done:  # the policies' std at the common iteration: a role whose std climbs is not learning (RESULTS.md)
+            rows = [summary["runs"][f"{arm}_s{s}"]["metrics_at_common"] or {} for s in args.seeds]
+            summary["arms"][arm]["action_std"] = {
+                role: mean([r[f"{role}/ppo/action_std"] for r in rows if f"{role}/ppo/action_std" in r])
+                for role in ("predator", "prey")}
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    print(f"{'arm':24s} {'runs':>4s} {'episodes':>8s} {'fail':>6s} {'prey win':>9s} {'95% CI':>13s} {'v_pred':>6s} {'v_prey':>6s}")
+    print(f"{'arm':24s} {'runs':>4s} {'episodes':>8s} {'fail':>6s} {'prey win':>9s} {'95% CI':>13s} {'v_pred':>6s} "
+          f"{'v_prey':>6s} {'std_pred':>8s} {'std_prey':>8s}")
     for arm, s in summary["arms"].items():
         if s is None:
             print(f"{arm:24s} (no outcomes)")
@@ -276,7 +290,8 @@ def main(argv=None) -> int:
         pw = s["prey_win"]
         print(f"{arm:24s} {s['runs']:4d} {s['episodes']:8d} {s['locomotion_failure']['rate']:6.3f} {pw['rate']:9.3f} "
               f"{pw['ci95'][0]:6.3f}-{pw['ci95'][1]:5.3f} {s['planar_speed_mps']['predator']:6.2f} "
-              f"{s['planar_speed_mps']['prey']:6.2f}  per seed {['%.2f' % x for x in s['prey_win_per_seed']]}")
+              f"{s['planar_speed_mps']['prey']:6.2f} {fmt(s['action_std']['predator']):>8s} {fmt(s['action_std']['prey']):>8s}"
+              f"  per seed {['%.2f' % x for x in s['prey_win_per_seed']]}")
     if args.pack:
         pack(out, args.pack)
         print(f"packed {args.pack}: {os.path.getsize(args.pack)} bytes")

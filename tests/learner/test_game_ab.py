@@ -30,6 +30,8 @@ def test_an_arm_trains_plays_whole_episodes_at_the_common_iteration_packs_withou
     result = summary["arms"]["isaaclab_motor_capped"]
     assert result["episodes"] == 4 and sum(result["counts"].values()) == 4
     assert 0.0 <= result["locomotion_failure"]["rate"] <= 1.0
+    std = run["metrics_at_common"]["prey/ppo/action_std"]
+    assert result["action_std"]["prey"] == std and 0.0 < std <= 1.2  # the arm's cap
     command = json.loads((out / "isaaclab_motor_capped_s0" / "command.json").read_text())
     assert command["overrides"] == ["env.random_episode_start=true", *arm[1:]]
     rows = [json.loads(line) for line in (out / "isaaclab_motor_capped_s0" / "metrics.jsonl").read_text().splitlines()]

@@ -56,3 +56,26 @@ def test_an_arm_trains_plays_whole_episodes_at_the_common_iteration_packs_withou
     assert rows[-1]["env_steps"] == 4 * rows[0]["env_steps"]
     log = (out / "isaaclab_motor_capped_s0" / "train.log").read_text()
     assert '"iteration": 2,' in log and '"iteration": 4,' in log  # appended, not replaced
+
+
+def test_the_ab_table_lists_every_run_with_its_counts_and_the_std_up_to_the_evaluated_iteration(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import ab_table
+
+    calls = ROOT / "benchmarks" / "runs" / "issue26_ab_2026-12-21"
+    text = ab_table.table(sorted(calls.glob("ab_*")))
+    lines = text.splitlines()
+    assert len(lines) == 2 + 12 and lines[0] == ab_table.HEADER
+    row = next(line for line in lines if line.startswith("| baseline_s0 |"))
+    outcomes = json.loads((calls / "ab_quick_s0" / "baseline_s0" / "outcomes.json").read_text())
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1:7] == ["ab_quick_s0", "190", *(str(outcomes["counts"][k]) for k in
+                                                   ("caught", "timeout", "pred_fell", "prey_fell"))]
+    rows = [json.loads(line) for line in (calls / "ab_quick_s0" / "baseline_s0" / "metrics.jsonl").read_text().splitlines()]
+    tail = [r for r in rows if r["iteration"] <= 190][-10:]  # the run went on to 192: those rows are not averaged
+    assert cells[-1] == (f"{sum(r['predator/ppo/action_std'] for r in tail) / 10:.2f} / "
+                         f"{sum(r['prey/ppo/action_std'] for r in tail) / 10:.2f}")
+    assert [c.split(" |")[0] for c in lines[2:4]] == ["| arena_15m_s0", "| baseline_s0"]  # by arm, then seed
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match="no run with an outcomes.json"):
+        ab_table.table([tmp_path / "empty"])

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import optax
 
 from sim.networks import PolicyNetworks, gaussian_entropy, gaussian_log_prob, update_normalizer
+from sim.scene import ROLES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,8 +77,8 @@ class PPOConfig:
 
     def for_role(self, role: str) -> PPOConfig:
         """The config one role's learner runs: the shared values with the role's own applied."""
-        if role not in ("predator", "prey"):
-            raise ValueError(f"role must be predator or prey, got {role!r}")
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
         own = {k: v for k, v in dataclasses.asdict(getattr(self, role)).items() if v is not None}
         return dataclasses.replace(self, predator=RolePPO(), prey=RolePPO(), **own)
 

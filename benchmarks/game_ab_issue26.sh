@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
-# Issue 26's first A/B of the game's settings (benchmarks/game_ab.py): arms of the fused trainer
-# side by side on one card, flat arena, privileged, 2048 envs each, every first episode at a
-# random step. Eight runs per device call, after benchmarks/gpu_session.sh:
-#   [SEEDS="0 1"] [EVAL_RESERVE_S=130] bash benchmarks/game_ab_issue26.sh quick|pair|c|d|a|b|all OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
-# Set a: baseline, lambda 0.5, std cap 1.2, the combination (lambda 0.5, DC motor, std cap,
-# collision termination). Set b: lambda 0.25, IsaacLab's DC motor, collision termination, a 15 m
-# arena. a and b run seeds 0 and 1 (4 arms x 2 seeds); all runs the eight arms once per seed in
-# SEEDS (default 0); quick runs baseline, lambda 0.25, the DC motor and their combination with the std cap
-# (seeds in SEEDS, default 0): four runs, each with twice the share of the card that all gives;
-# pair runs only the baseline and that combination (for a call with less device time left). MAX_ITERATIONS: another call's common iteration, so that calls compare at
-# equal iterations. OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs
-# (no checkpoints).
+# Issue 26's A/B of the game's settings (benchmarks/game_ab.py): arms of the fused trainer side
+# by side on one card, flat arena, privileged, 2048 envs each, every first episode at a random
+# step. After benchmarks/gpu_session.sh:
+#   [SEEDS="0 1"] [EVAL_RESERVE_S=130] bash benchmarks/game_ab_issue26.sh SET OUT_DIR [BUDGET_S] [MAX_ITERATIONS]
+# SET (the arms are below; each set runs its arms once per seed in SEEDS):
+#   quick, c, d  four arms, SEEDS default 0: four runs a call (what a 530 s call fits at ~190
+#                iterations; quick and c ran on 2026-12-21, RESULTS.md);
+#   pair         two arms, for a call with less device time left;
+#   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
+#   all          a's and b's eight arms, SEEDS default 0.
+# MAX_ITERATIONS: another call's common iteration, so that calls compare at equal iterations.
+# OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs (no checkpoints).
 # To continue runs in a later call (game_ab.py --resume; the same set, seeds and arms):
 # RESUME=1 on the machine that ran them (its /tmp keeps them), or RESUME_FROM=DIR with the parts
 # that KEEP_STATE=1 left in OUT_DIR (benchmarks/ab_state.sh; two runs fit one call's carry).

@@ -13,7 +13,9 @@
 # OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs (no checkpoints).
 # To continue runs in a later call (game_ab.py --resume; the same set, seeds and arms):
 # RESUME=1 on the machine that ran them (its /tmp keeps them), or RESUME_FROM=DIR with the parts
-# that KEEP_STATE=1 left in OUT_DIR (benchmarks/ab_state.sh; two runs fit one call's carry).
+# that KEEP_STATE=1 left in OUT_DIR (benchmarks/ab_state.sh; two runs fit one call's carry:
+# copy ab_state.* into the git-ignored .ab_state/ here, then carry .whl_train and .ab_state with
+# RESUME_FROM=.ab_state).
 # ONLY="ARM ..." keeps the named arms of the set.
 set -uo pipefail
 set_name=$1 out=$2 prev= budget=${3:-545} iterations=${4:-100000}

@@ -13,6 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+from services.common.metrics_log import read_jsonl  # noqa: E402
 
 HEADER = ("| run | call | iteration | caught | timeout | pred fell | prey fell | locomotion failure (95%) "
           "| prey win (95%) | predator m/s | prey m/s | action std pred / prey |")
@@ -20,7 +25,7 @@ HEADER = ("| run | call | iteration | caught | timeout | pred fell | prey fell |
 
 def run_row(run_dir: pathlib.Path, call: str, last: int) -> tuple[tuple, str]:
     o = json.loads((run_dir / "outcomes.json").read_text())
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    rows = read_jsonl(run_dir / "metrics.jsonl")
     tail = [r for r in rows if r.get("iteration", 0) <= o["iteration"]][-last:]
 
     def std(role):

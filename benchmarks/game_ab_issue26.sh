@@ -18,8 +18,12 @@
 # RESUME_FROM=.ab_state).
 # ONLY="ARM ..." keeps the named arms of the set.
 set -uo pipefail
-set_name=$1 out=$2 prev= budget=${3:-545} iterations=${4:-100000}
+set_name=$1 out=$2 budget=${3:-545} iterations=${4:-100000}
 seeds=${SEEDS:-}
+arm_names() {  # the NAME after each --arm of an arms list
+  local prev= word
+  for word in "$@"; do [[ $prev == --arm ]] && echo "$word"; prev=$word; done
+}
 both() {  # KEY=VALUE for both roles' reward weights
   echo "env.reward.predator.$1 env.reward.prey.$1"
 }
@@ -71,8 +75,8 @@ case $set_name in
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
   *) echo "set quick, pair, c, d, a, b or all" >&2; exit 2 ;;
 esac
-if [[ -n ${ONLY:-} ]]; then  # keep the named arms only
-  kept=() keep=0
+if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
+  kept=() keep=0 prev=
   for word in "${arms[@]}"; do
     if [[ $prev == --arm ]]; then
       keep=0
@@ -101,12 +105,9 @@ python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-r
   --pack "$out/ab_$tag.tar.gz"
 rc=$?
 if [[ -n ${KEEP_STATE:-} ]]; then  # this call's runs only (the folder may hold more)
-  runs=() prev=
-  for word in "${arms[@]}"; do
-    if [[ $prev == --arm ]]; then
-      for seed in $seeds; do runs+=("${word}_s$seed"); done
-    fi
-    prev=$word
+  runs=()
+  for name in $(arm_names "${arms[@]}"); do
+    for seed in $seeds; do runs+=("${name}_s$seed"); done  # game_ab.py's run folders
   done
   bash benchmarks/ab_state.sh pack "/tmp/ab_$tag" "$out" "${runs[@]}" || rc=1
 fi

@@ -40,8 +40,7 @@ def random_trajectory(trainer: fused.FusedTrainer, learners, seed: int = 0, done
         jnp.asarray(rng.normal(size=leaf.shape), leaf.dtype) if jnp.issubdtype(leaf.dtype, jnp.floating)
         else jnp.zeros(leaf.shape, leaf.dtype) for leaf in leaves])
     done = jnp.asarray(rng.random(traj.terminated.shape) < done_rate, jnp.float32)
-    terminated = done if terminated_share >= 1.0 else done * (rng.random(done.shape) < terminated_share)
-    return traj.replace(terminated=terminated, truncated=done)
+    return traj.replace(terminated=done * (rng.random(done.shape) < terminated_share), truncated=done)
 
 
 def main(argv=None):

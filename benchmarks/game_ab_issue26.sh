@@ -6,7 +6,7 @@
 # SET (the arms are below; each set runs its arms once per seed in SEEDS):
 #   quick, c, d  four arms, SEEDS default 0: four runs a call (what a 530 s call fits at ~190
 #                iterations; quick and c ran on 2026-12-21, RESULTS.md);
-#   pair         two arms, for a call with less device time left;
+#   pair, e      two arms, for a call with less device time left;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 # MAX_ITERATIONS: another call's common iteration, so that calls compare at equal iterations.
@@ -57,23 +57,31 @@ set_c=(--arm prey_lambda_0.5 env.reward.prey.instinct_lambda_s_per_m=0.5
 # while the winner's stays ~1.7). Our actions are clipped at +-1, so noise past the clip costs
 # nothing and the entropy bonus wins; IsaacLab (the paper's stack) does not clip the policy's
 # actions (RslRlOnPolicyRunnerCfg.clip_actions = None), so there the reward's penalties see them.
-# Stop the climb with the cap, alone and with prey instinct 14 (the one arm where both ran), or
-# unclip the actions (action_clip 100: the joint targets still stop at the joint ranges), alone
-# and with IsaacLab's DC motor (the paper's Go2, both ways).
+# Stop the climb with the cap, alone and with prey instinct 14 (the one arm where both ran); or
+# unclip the actions (action_clip 100: the joint targets still stop at the joint ranges); or
+# take the bonus's pull away: with a reward that says nothing about the noise, Adam lets
+# entropy_coef 0.01 grow log std by 0.0016-0.0024 an update (256-1024 envs), faster with more
+# envs, while 0.001 lets it shrink (benchmarks/std_drift.py, RESULTS.md).
 # shellcheck disable=SC2046,SC2086
 set_d=(--arm std_cap_1.2 ppo.max_action_std=1.2
        --arm no_action_clip env.actuators.action_clip=100.0
-       --arm prey14_std_cap env.reward.prey.instinct=14.0 ppo.max_action_std=1.2
-       --arm isaaclab_like $motor env.actuators.action_clip=100.0)
+       --arm entropy_0.001 ppo.entropy_coef=0.001
+       --arm prey14_std_cap env.reward.prey.instinct=14.0 ppo.max_action_std=1.2)
+# Set e, two arms: IsaacLab's DC motor with unclipped actions (the paper's Go2 both ways), and
+# prey instinct 14 with the small bonus instead of the cap.
+# shellcheck disable=SC2046,SC2086
+set_e=(--arm isaaclab_like $motor env.actuators.action_clip=100.0
+       --arm prey14_entropy_0.001 env.reward.prey.instinct=14.0 ppo.entropy_coef=0.001)
 case $set_name in
   quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
   pair) arms=("${set_pair[@]}") seeds=${seeds:-0} ;;
   c) arms=("${set_c[@]}") seeds=${seeds:-0} ;;
   d) arms=("${set_d[@]}") seeds=${seeds:-0} ;;
+  e) arms=("${set_e[@]}") seeds=${seeds:-0} ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

@@ -18,9 +18,10 @@ the entropy bonus is a constant pull (entropy_coef per dimension); the policy gr
 signal is noise of RMS ~sqrt(2 / N) for a minibatch of N agent-steps. So the bonus alone moves
 log std by about lr * mu / sqrt(mu^2 + sigma_g^2) a step, mu = entropy_coef: set by the bonus
 against the minibatch's noise, not by its size alone, and faster with a bigger batch.
-`predicted_drift_per_update` is that pull. What the arms measure beside it is the pull less a
-shrink: PPO's epochs over one batch fit its noise, which narrows the policy (the entropy-0 arm
-measures the shrink on its own; on this CPU, 2026-12-21, it was most of the gap).
+`predicted_drift_per_update` is that pull. What the arms measure is the pull less a shrink:
+PPO's own update narrows a policy on a silent reward (the entropy-0 arms measure that shrink
+alone). On this CPU (2026-12-21, RESULTS.md) pull less shrink matched the 256-env arms, and the
+shrink did not fade with a 4x batch.
 """
 
 from __future__ import annotations

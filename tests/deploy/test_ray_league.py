@@ -335,9 +335,9 @@ def test_a_lost_node_s_services_come_back_elsewhere_and_nothing_is_lost(league):
     # Issue 27's target is 60 s, measured alone (18.5-32.5 s, benchmarks/RESULTS.md). Here the test
     # may run beside a worker compiling XLA on both of CI's cores: it took 60.05, 63.9 and 122.3 s
     # there with nothing wrong. So the yardstick is this machine's own cold start, measured by the
-    # fixture under the same kind of load (46.7 s alone): a recovery may take Ray's detection of
-    # the dead node plus twice a cold start, and no less than twice the target. One that stalls
-    # (a restart loop, a cache miss per restart, a placement that waits for the lost node) fails.
+    # fixture under the same kind of load (46.7-68.5 s alone): a recovery may take Ray's detection
+    # of the dead node plus twice a cold start, and no less than twice the target. One that stalls
+    # (a restart loop, a placement that waits for the lost node) fails.
     limit_s = max(120.0, 30.0 + 2.0 * c.first_checkpoints_s)
     assert back_s <= limit_s, (back_s, limit_s, c.first_checkpoints_s)
 

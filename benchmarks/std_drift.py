@@ -76,7 +76,7 @@ def run_arm(networks, cfg: ppo.PPOConfig, horizon, num_envs, iterations, beta, c
     def iteration(learner, key):
         k_traj, k_update = jax.random.split(key)
         traj = bandit_trajectory(networks, learner.params, k_traj, horizon, num_envs, beta, clip, sigma)
-        learner, metrics = ppo.update(learner, networks, traj, no_ends, no_ends, k_update, cfg)
+        learner, _ = ppo.update(learner, networks, traj, no_ends, no_ends, k_update, cfg)
         return learner, jnp.exp(learner.params["actor"]["params"]["log_std"]).mean()
 
     stds = []
@@ -87,10 +87,11 @@ def run_arm(networks, cfg: ppo.PPOConfig, horizon, num_envs, iterations, beta, c
     return stds
 
 
-def predicted_drift_per_update(cfg: ppo.PPOConfig, entropy_coef, horizon, num_envs):
-    """The Adam model above, in log-std per update: lr * mu / sqrt(mu^2 + 2 / N) per SGD step."""
+def predicted_drift_per_update(cfg: ppo.PPOConfig, horizon, num_envs):
+    """The Adam model above, in log-std per update: lr * mu / sqrt(mu^2 + 2 / N) per SGD step,
+    mu = cfg.entropy_coef."""
     n = horizon * num_envs // cfg.minibatches
-    mu = entropy_coef
+    mu = cfg.entropy_coef
     return cfg.epochs * cfg.minibatches * cfg.learning_rate * mu / math.sqrt(mu * mu + 2.0 / n)
 
 
@@ -123,7 +124,7 @@ def main(argv=None):
         # The slope of log std over the second half (after the value head has settled).
         half = len(stds) // 2
         slope = float(np.polyfit(np.arange(half, len(stds)), np.log(stds[half:]), 1)[0])
-        predicted = predicted_drift_per_update(arm_cfg, entropy_coef, horizon, num_envs) if beta == 0 else None
+        predicted = predicted_drift_per_update(arm_cfg, horizon, num_envs) if beta == 0 else None
         rows[name] = {"beta": beta, "clip": clip, "entropy_coef": entropy_coef, "num_envs": num_envs,
                       "std": stds, "dlog_std_per_update": slope, "predicted_dlog_std_per_update": predicted,
                       "seconds": seconds}

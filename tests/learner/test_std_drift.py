@@ -33,15 +33,15 @@ def test_the_bandit_pays_for_small_actions_only_within_the_clip():
 
 
 def test_the_model_s_drift_is_the_bonus_against_the_minibatch_noise():
-    cfg = ppo.PPOConfig()
+    cfg = ppo.PPOConfig()  # entropy_coef 0.01
     steps = cfg.epochs * cfg.minibatches
-    assert std_drift.predicted_drift_per_update(cfg, 0.0, 32, 256) == 0.0
+    assert std_drift.predicted_drift_per_update(dataclasses.replace(cfg, entropy_coef=0.0), 32, 256) == 0.0
     # N = 32 * 256 / 4 = 2048 agent-steps a minibatch: noise sqrt(2 / 2048) = 0.03125.
     mu, noise = 0.01, math.sqrt(2.0 / 2048)
-    assert math.isclose(std_drift.predicted_drift_per_update(cfg, mu, 32, 256),
+    assert math.isclose(std_drift.predicted_drift_per_update(cfg, 32, 256),
                         steps * cfg.learning_rate * mu / math.hypot(mu, noise))
     # A bigger batch means less noise, so a faster drift, bounded by lr per SGD step.
-    drifts = [std_drift.predicted_drift_per_update(cfg, mu, 32, n) for n in (256, 2048, 24000)]
+    drifts = [std_drift.predicted_drift_per_update(cfg, 32, n) for n in (256, 2048, 24000)]
     assert drifts[0] < drifts[1] < drifts[2] < steps * cfg.learning_rate
 
 
@@ -52,7 +52,7 @@ def test_with_a_silent_reward_the_entropy_bonus_alone_grows_the_std_at_the_model
     kwargs = dict(horizon=8, num_envs=16, iterations=6, beta=0.0, clip=1.0, sigma=1.0, seed=0)
     stds = std_drift.run_arm(NETWORKS, cfg, **kwargs)
     measured = math.log(stds[-1] / stds[0]) / (len(stds) - 1)
-    predicted = std_drift.predicted_drift_per_update(cfg, 1.0, 8, 16)
+    predicted = std_drift.predicted_drift_per_update(cfg, 8, 16)
     assert 0.5 * predicted < measured < 1.2 * predicted, (measured, predicted, stds)
     silent = std_drift.run_arm(NETWORKS, dataclasses.replace(cfg, entropy_coef=0.0), **kwargs)
     assert abs(math.log(silent[-1] / silent[0])) < 0.25 * measured * (len(stds) - 1), silent

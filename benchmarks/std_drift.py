@@ -105,8 +105,8 @@ def main(argv=None):
     parser.add_argument("--arms", nargs="+", choices=sorted(ARMS), default=list(ARMS))
     parser.add_argument("--json")
     args = parser.parse_args(argv)
-    if args.num_envs < 1 or args.iterations < 2:
-        parser.error("--num-envs must be >= 1 and --iterations >= 2")
+    if args.num_envs < 1 or args.iterations < 4:  # the slope is fitted over the second half
+        parser.error("--num-envs must be >= 1 and --iterations >= 4")
 
     cfg = load_toml(fused.FusedConfig, args.config, {"train.num_envs": args.num_envs, "env.obs": "privileged"})
     networks = fused.FusedTrainer(cfg).networks

@@ -64,11 +64,12 @@ case $phase in
     resume=()
     if [[ -f $run/metrics.jsonl ]]; then resume=(--resume); fi
     # JAX's compilation cache travels with the run (a vision iteration compiles for ~200 s on
-    # the H200): unpacked from RUN_DIR/jax_cache.tar, packed again into OUT/run when small enough
-    # to come back (16 MiB a file). A cache from another card or jax is simply not hit.
+    # the H200): unpacked from RUN_DIR/jax_cache.part*.tar, packed again into OUT/run, as much
+    # as one file of CACHE_MAX_MIB holds (benchmarks/jax_cache.py). A cache from another card or
+    # jax is simply not hit.
     cache=${CACHE_DIR:-/tmp/pounce_jax_cache}
     mkdir -p "$cache"
-    if [[ -f $run/jax_cache.tar ]]; then tar -xf "$run/jax_cache.tar" -C "$cache"; fi
+    python3 benchmarks/jax_cache.py unpack "$run" "$cache"
     export JAX_COMPILATION_CACHE_DIR=$cache
     timeout -s INT "$seconds" python3 -m services.cli train-fused \
       --config "${PROFILE:-deploy/recipes/fused_gpu_constrained.toml}" --run-dir "$run" --no-progress \
@@ -86,10 +87,7 @@ case $phase in
       done
     fi
     mkdir -p "$out/run"
-    tar -cf "$out/run/jax_cache.tar" -C "$cache" .
-    size=$(stat -c %s "$out/run/jax_cache.tar")
-    echo "jax cache: $size bytes"
-    if (( size > ${CACHE_MAX_MIB:-15} * 1024 * 1024 )); then rm -f "$out/run/jax_cache.tar"; echo "jax cache too large to come back"; fi
+    python3 benchmarks/jax_cache.py pack "$cache" "$out/run" --parts 1 --max-mib "${CACHE_MAX_MIB:-15}"
     tail -1 "$out/run/metrics.jsonl" ;;
   vision-pair)
     seconds=$3

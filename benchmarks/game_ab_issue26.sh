@@ -17,7 +17,13 @@
 # copy ab_state.* into the git-ignored .ab_state/ here, then carry .whl_train and .ab_state with
 # RESUME_FROM=.ab_state).
 # ONLY="ARM ..." keeps the named arms of the set.
+# JAX's compilation cache (JAX_COMPILATION_CACHE_DIR, default /tmp/jaxcache) comes back as
+# OUT_DIR/jax_cache.partNN.tar (benchmarks/jax_cache.py), CACHE_PARTS files of 15 MiB at most
+# (default 2; 0 with KEEP_STATE, whose parts take the rest of the 8 files a call returns). Copy
+# them into the git-ignored .jax_cache_gpu/ here and carry it: gpu_session.sh unpacks it, and a
+# cold machine skips most of its compile (~140 s to the first iteration cold, ~45 s warm).
 set -uo pipefail
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxcache}
 set_name=$1 out=$2 budget=${3:-545} iterations=${4:-100000}
 seeds=${SEEDS:-}
 arm_names() {  # the NAME after each --arm of an arms list
@@ -118,5 +124,9 @@ if [[ -n ${KEEP_STATE:-} ]]; then  # this call's runs only (the folder may hold 
     for seed in $seeds; do runs+=("${name}_s$seed"); done  # game_ab.py's run folders
   done
   bash benchmarks/ab_state.sh pack "/tmp/ab_$tag" "$out" "${runs[@]}" || rc=1
+fi
+cache_parts=${CACHE_PARTS:-$([[ -n ${KEEP_STATE:-} ]] && echo 0 || echo 2)}
+if ((cache_parts > 0)) && [[ -d $JAX_COMPILATION_CACHE_DIR ]]; then  # a cache left behind costs only time
+  python3 benchmarks/jax_cache.py pack "$JAX_COMPILATION_CACHE_DIR" "$out" --parts "$cache_parts"
 fi
 exit $rc

@@ -10,5 +10,8 @@ set -uo pipefail
 out=$1; shift
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site "${WHEELS:-.whl}"/*.whl || exit 1
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+# A compilation cache that an earlier call brought back (benchmarks/jax_cache.py), carried in
+# JAX_CACHE_FROM (default .jax_cache_gpu), goes where the call's JAX looks for it.
+python3 benchmarks/jax_cache.py unpack "${JAX_CACHE_FROM:-.jax_cache_gpu}" "${JAX_COMPILATION_CACHE_DIR:-/tmp/jaxcache}"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax, mujoco, flax, optax; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'flax', flax.__version__, 'optax', optax.__version__, jax.devices())"

@@ -4,6 +4,7 @@ benchmarks/game_ab_issue26.sh passes --resume, keeps the named arms and packs th
 
 import os
 import subprocess
+import sys
 
 from tests.league_db.conftest import ROOT
 
@@ -81,6 +82,7 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     record = tmp_path / "argv.txt"
     (bin_dir / "python3").write_text(
         "#!/usr/bin/env bash\n"
+        f'[[ $1 == benchmarks/jax_cache.py ]] && exec {sys.executable} "$@"\n'  # the real packer
         f'printf "%s\\n" "$@" > {record}\n'
         'out=$(printf "%s\\n" "$@" | grep -A1 -x -- --out | tail -1)\n'
         'mkdir -p "$out/std_cap_1.2_s0/checkpoints" "$out/no_action_clip_s0" "$out/isaaclab_like_s0/checkpoints"\n'
@@ -109,6 +111,18 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     listing = subprocess.run(f"cat {out}/ab_state.tar.part* | tar -tf -", shell=True, capture_output=True, text=True)
     runs = {name.split("/")[1] for name in listing.stdout.split()}
     assert runs == {"std_cap_1.2_s0"}, listing.stdout  # not the earlier call's isaaclab_like_s0
+    assert not list(out.glob("jax_cache.part*"))  # KEEP_STATE's parts take the returned files
+
+    # Without KEEP_STATE the compilation cache comes back instead (benchmarks/jax_cache.py).
+    cache = tmp_path / "jaxcache"
+    cache.mkdir()
+    (cache / "jit_train_step-0123-cache").write_bytes(b"compiled" * 100)
+    run = bash(script, "d", out, 300, 190, cwd=ROOT,
+               env={k: v for k, v in dict(env, JAX_COMPILATION_CACHE_DIR=str(cache)).items() if k != "KEEP_STATE"})
+    assert run.returncode == 0, run.stderr + run.stdout
+    assert "packed 1 of 1 entries" in run.stdout
+    listing = subprocess.run(["tar", "-tf", out / "jax_cache.part00.tar"], capture_output=True, text=True)
+    assert "jit_train_step-0123-cache" in listing.stdout.split()
 
     run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
     assert run.returncode == 2 and "names no arm" in run.stderr

@@ -1,7 +1,7 @@
 """JAX's persistent compilation cache, carried between device machines.
 
-A cold device machine spends its first minutes compiling: four set-d A/B arms sharing one card
-gave their first iteration at ~140 s, against ~45 s on the warm machine of the next call, whose
+A cold device machine spends its first minutes compiling: the four A/B arms of set quick sharing
+one card gave their first iteration at ~140 s, against ~45 s on the warm machine of the next call, whose
 /tmp still held the cache (RESULTS.md, 2026-12-21). A fresh machine starts with an empty /tmp, so
 the cache comes back with a call's results and travels with the next call instead:
 
@@ -59,6 +59,12 @@ def entries(cache: pathlib.Path) -> dict[str, list[pathlib.Path]]:
     return found
 
 
+def _add(tar: tarfile.TarFile, name: str, data: bytes, mtime: float = 0) -> None:
+    info = tarfile.TarInfo(name)
+    info.size, info.mtime = len(data), int(mtime)
+    tar.addfile(info, io.BytesIO(data))
+
+
 def pack(cache: pathlib.Path, out: pathlib.Path, parts: int, max_bytes: int) -> dict:
     if not cache.is_dir():
         raise SystemExit(f"jax_cache pack: no cache folder {cache}")
@@ -88,16 +94,11 @@ def pack(cache: pathlib.Path, out: pathlib.Path, parts: int, max_bytes: int) -> 
                 for rel in files:
                     data = (cache / rel).read_bytes()
                     manifest[rel.as_posix()] = hashlib.sha256(data).hexdigest()
-                    info = tarfile.TarInfo(rel.as_posix())
-                    info.size = len(data)
-                    info.mtime = int((cache / rel).stat().st_mtime)
-                    tar.addfile(info, io.BytesIO(data))
+                    _add(tar, rel.as_posix(), data, (cache / rel).stat().st_mtime)
             blob = json.dumps({"cache": str(cache.resolve()), "files": manifest}, indent=0, sort_keys=True).encode()
-            info = tarfile.TarInfo(MANIFEST)
-            info.size = len(blob)
-            tar.addfile(info, io.BytesIO(blob))
+            _add(tar, MANIFEST, blob)
         written.append({"part": path.name, "bytes": path.stat().st_size, "entries": len(chosen)})
-    return {"cache": str(cache), "entries": len(sized), "packed": sum(w["entries"] for w in written),
+    return {"entries": len(sized), "packed": sum(w["entries"] for w in written),
             "parts": written, "left_out": left_out}
 
 
@@ -108,7 +109,7 @@ def _safe(name: str) -> bool:
 
 def unpack(source: pathlib.Path, cache: pathlib.Path) -> dict:
     parts = sorted(source.glob(PART_GLOB)) if source.is_dir() else []
-    report = {"cache": str(cache), "parts": len(parts), "added": 0, "kept": 0, "rejected": [], "packed_from": set()}
+    report = {"parts": len(parts), "added": 0, "kept": 0, "rejected": [], "packed_from": set()}
     if not parts:
         return report
     cache.mkdir(parents=True, exist_ok=True)

@@ -23,9 +23,28 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
+def split_top_level(text: str) -> list[str]:
+    """'a=1,b=[1.0,2.0],c="x,y"' -> ['a=1', 'b=[1.0,2.0]', 'c="x,y"']: commas inside a TOML
+    array or string do not split."""
+    parts, depth, quote, start = [], 0, None, 0
+    for i, ch in enumerate(text):
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    return parts + [text[start:]]
+
+
 def parse_setting(text: str) -> dict:
     overrides = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
+    for item in filter(None, (part.strip() for part in split_top_level(text))):
         key, sep, value = item.partition("=")
         if not sep:
             raise SystemExit(f"setting {item!r}: expected key=value")

@@ -11,7 +11,7 @@ layer's factored form (sim/estimator.py PointNet), shared by all agents.
 
 Forward only: the gradient is the jnp reference's (`jax.custom_vjp`), so training through it
 costs what the XLA path costs. On CPU the kernel runs in Pallas's interpreter (tests); on a GPU
-it lowers through Triton.
+it lowers through Triton (the choice is made per lowering platform).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import functools
 import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as pl_triton
 
 CHUNK = 128
 """Points per inner step: a [CHUNK, 32] x [32, 64] product, a power of two as Triton wants."""
@@ -67,15 +68,24 @@ def _fused(rho, slope, fixed, w, b, scale, bias, eps):
         out_ref[0, :] = jax.lax.fori_loop(0, chunks, chunk, jnp.full((c2,), -jnp.inf, jnp.float32))
 
     whole = lambda shape: pl.BlockSpec(shape, lambda a: (0,) * len(shape))  # noqa: E731
-    return pl.pallas_call(
+    call = functools.partial(
+        pl.pallas_call,
         kernel,
         out_shape=jax.ShapeDtypeStruct((agents, c2), jnp.float32),
         grid=(agents,),
         in_specs=[pl.BlockSpec((1, padded), lambda a: (a, 0)), whole((padded, c1)), whole((padded, c1)),
                   whole((c1, c2)), whole((c2,)), whole((c2,)), whole((c2,))],
         out_specs=pl.BlockSpec((1, c2), lambda a: (a, 0)),
-        interpret=jax.default_backend() == "cpu",
-    )(rho, slope, fixed, w, b, scale, bias)
+        # Written for Triton, whose loads read global memory a tile at a time. Named, since
+        # jax 0.9.2 otherwise lowers to Mosaic GPU, which stages whole blocks in shared memory:
+        # 1.08 MB against the H100's 227 KiB (benchmarks/card_lowering.py found it).
+        compiler_params=pl_triton.CompilerParams())
+    args = (rho, slope, fixed, w, b, scale, bias)
+    # Chosen where the program is lowered, not where it is traced: Pallas's interpreter on CPU,
+    # Triton on a GPU, so a program traced here can also be lowered for CUDA
+    # (benchmarks/card_lowering.py).
+    return jax.lax.platform_dependent(*args, cpu=lambda *a: call(interpret=True)(*a),
+                                      default=lambda *a: call(interpret=False)(*a))
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(7,))

@@ -1,0 +1,201 @@
+"""Lowers, on this CPU, the programs a device call compiles, for CUDA: the fused trainer's
+iteration and the match runner. It finds before a call what would stop it on the card while
+tracing or lowering: an API the card's jax has removed (the first card call of the point kernel
+lost 117 s to `pl.dot`), or a Pallas kernel that Triton's lowering does not take.
+
+    bash benchmarks/card_preflight.sh --config deploy/recipes/fused_gpu_full_vision.toml \
+        --settings "" env.estimator.point_kernel=pallas
+
+`card_preflight.sh` runs this in `.venv_card`: Python 3.12 with the GPU machine's jax, flax,
+optax and numpy (`benchmarks/card_image.txt`) and the wheels a call carries (`.whl_train`,
+installed as the card installs them), so the programs are traced by the card's versions. Under
+the repo's own `.venv` (jax 0.9.2) it checks them against this machine's jax.
+
+Each setting is a comma-separated list of profile overrides, as in `fused_iteration.py`. Nothing
+is computed: the arguments come from `jax.eval_shape`, and `jax.export` lowers each jitted
+program for `cuda`, on an abstract H100 (`--device-kind`, which Pallas's Triton lowering reads
+for the compute capability). Prints a row per setting and program: ok or the stage and error,
+seconds, and the custom calls in the lowered module (`__gpu$xla.gpu.triton` is a Pallas kernel
+on Triton). Exits 1 if any row failed.
+
+What it cannot see: XLA's compile on the card (Triton's passes to PTX, register and shared
+memory limits, autotuning) and anything at run time. Those still need the card.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import pathlib
+import re
+import sys
+import time
+import traceback
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.fused_iteration import parse_setting  # noqa: E402
+
+DEFAULT_SETTINGS = ("", "env.obs=full_vision", "env.obs=full_vision,env.estimator.point_kernel=pallas")
+# Pallas's GPU kernels are custom calls that jax.export does not allow by default.
+TRITON_TARGETS = ("__gpu$xla.gpu.triton", "triton_kernel_call")
+
+
+def abstract_gpu(device_kind: str):
+    """A context in which lowering sees `device_kind` as the GPU, or None where this jax's
+    AbstractMesh takes no abstract device (jax 0.9.2's Triton lowering then assumes its own
+    fallback compute capability, 8.0)."""
+    from jax.sharding import AbstractDevice, AbstractMesh, use_abstract_mesh
+
+    try:
+        device = AbstractDevice(device_kind=device_kind, num_cores=None, platform="gpu")
+        return use_abstract_mesh(AbstractMesh((1,), ("x",), abstract_device=device))
+    except TypeError:
+        return None
+
+
+def export_for_cuda(fn, *args, device_kind: str = "NVIDIA H100 80GB HBM3") -> tuple[str, bool]:
+    """`jax.export` the jitted `fn` at `args` (arrays or ShapeDtypeStructs) for cuda ->
+    (the lowered module's text, whether lowering saw `device_kind`). Raises what lowering raises."""
+    import contextlib
+
+    from jax import export
+
+    gpu = abstract_gpu(device_kind)
+    with gpu if gpu is not None else contextlib.nullcontext():
+        exported = export.export(
+            fn, platforms=["cuda"],
+            disabled_checks=[export.DisabledSafetyCheck.custom_call(t) for t in TRITON_TARGETS])(*args)
+    return exported.mlir_module(), gpu is not None
+
+
+def custom_calls(module: str) -> dict[str, int]:
+    """How often each custom-call target appears in a lowered module's text."""
+    return dict(collections.Counter(re.findall(r"custom_call @([\w$.]+)", module)))
+
+
+PROGRAMS = ("iteration", "match")
+"""iteration: the fused trainer's jitted iteration (rollout, both roles' PPO and estimator
+updates). match: the match runner that `checkpoint_outcomes.py` and the evaluator play whole
+episodes with (one param pair, deterministic)."""
+
+
+def _program(name: str, trainer, key):
+    """(the jitted function, its abstract arguments) for one of PROGRAMS."""
+    import jax
+
+    if name == "iteration":
+        learners = jax.eval_shape(trainer.init_learners, key)
+        opt = jax.eval_shape(trainer.init_estimator_optimizers, learners)
+        state = jax.eval_shape(lambda k: trainer.env.reset(k), key)
+        return trainer.iteration_fn, (learners, opt, state, key)
+    from sim.networks import networks_for, policy_params
+    from sim.rollout import make_match_runner
+    from sim.scene import ROLES
+
+    env = trainer.env
+    networks = networks_for(env)
+    one = jax.eval_shape(lambda k: policy_params(networks.init(k)), key)
+    grouped = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype), one)
+    state = jax.eval_shape(lambda k: env.reset(k, random_start=False), key)
+    run = jax.jit(make_match_runner(env, networks, groups=1, deterministic=True))
+    return run, ({role: grouped for role in ROLES}, state, key)
+
+
+def lower_setting(config: str | None, overrides: dict, programs, device_kind: str,
+                  num_envs: int | None) -> list[dict]:
+    """Export one setting's programs for cuda -> a row each. The programs' own errors are what
+    this reports, so none is raised: a row says at which stage it failed, and why."""
+    import jax
+
+    from services.common.config import load_toml
+    from services.learner import fused
+
+    t0 = time.perf_counter()
+    try:
+        extra = {"train.num_envs": num_envs} if num_envs else {}
+        trainer = fused.FusedTrainer(load_toml(fused.FusedConfig, config, {**extra, **overrides}))
+    except Exception as error:  # noqa: BLE001 - a bad setting fails every program the same way
+        failed = _failure("config", error, t0)
+        return [{"program": name, **failed} for name in programs]
+    key = jax.ShapeDtypeStruct((2,), jax.numpy.uint32)
+    rows = []
+    for name in programs:
+        t0, stage = time.perf_counter(), "trace"
+        try:
+            fn, args = _program(name, trainer, key)
+            stage = "lower"
+            module, saw_device = export_for_cuda(fn, *args, device_kind=device_kind)
+            rows.append({"program": name, "ok": True, "custom_calls": custom_calls(module),
+                         "module_chars": len(module), "abstract_device": device_kind if saw_device else None,
+                         "seconds": round(time.perf_counter() - t0, 2)})
+        except Exception as error:  # noqa: BLE001
+            rows.append({"program": name, **_failure(stage, error, t0)})
+    return rows
+
+
+def _failure(stage: str, error: BaseException, t0: float) -> dict:
+    return {"ok": False, "stage": stage, "error": f"{type(error).__name__}: {error}".splitlines()[0][:500],
+            "where": _last_repo_frame(error), "seconds": round(time.perf_counter() - t0, 2)}
+
+
+def _last_repo_frame(error: BaseException) -> str | None:
+    """The innermost frame in this repo's code: where a fix would go."""
+    frames = [f for f in traceback.extract_tb(error.__traceback__)
+              if f.filename.startswith(str(ROOT)) and "site-packages" not in f.filename and f.filename != __file__]
+    if not frames:
+        return None
+    f = frames[-1]
+    return f"{pathlib.Path(f.filename).relative_to(ROOT)}:{f.lineno} ({f.name})"
+
+
+def versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": sys.version.split()[0]}
+    for name in ("jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx", "brax"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", help="a fused profile (default: the built-in defaults)")
+    parser.add_argument("--settings", nargs="*", default=list(DEFAULT_SETTINGS),
+                        help='comma-separated overrides per setting; "" is the profile as it is')
+    parser.add_argument("--programs", nargs="+", default=list(PROGRAMS), choices=PROGRAMS)
+    parser.add_argument("--num-envs", type=int, help="train.num_envs (default: the profile's)")
+    parser.add_argument("--device-kind", default="NVIDIA H100 80GB HBM3",
+                        help="the GPU that Pallas's Triton lowering targets")
+    parser.add_argument("--json", type=pathlib.Path, help="also write the rows here")
+    args = parser.parse_args(argv)
+    if args.config and not pathlib.Path(args.config).is_file():
+        parser.error(f"--config {args.config}: no such file")
+    settings = [(text, parse_setting(text)) for text in args.settings]  # exits on a malformed one
+
+    import os
+
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")  # lowering only: nothing here needs a device
+    report = {"versions": versions(), "config": args.config, "rows": []}
+    print(f"lowering for cuda with {', '.join(f'{k} {v}' for k, v in report['versions'].items() if v)}", flush=True)
+    for text, overrides in settings:
+        for row in lower_setting(args.config, overrides, args.programs, args.device_kind, args.num_envs):
+            row = {"setting": text, "overrides": overrides, **row}
+            report["rows"].append(row)
+            status = "ok" if row["ok"] else f"FAILED at {row['stage']}: {row['error']}" + (
+                f" [{row['where']}]" if row.get("where") else "")
+            calls = ", ".join(f"{k} x{v}" for k, v in sorted(row.get("custom_calls", {}).items()))
+            print(f"{text or '(profile)':<56} {row['program']:<9} {row['seconds']:6.1f} s  {status}"
+                  + (f"  custom calls: {calls}" if calls else ""), flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    return 0 if all(r["ok"] for r in report["rows"]) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

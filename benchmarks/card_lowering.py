@@ -18,8 +18,12 @@ for the compute capability). Prints a row per setting and program: ok or the sta
 seconds, and the custom calls in the lowered module (`__gpu$xla.gpu.triton` is a Pallas kernel
 on Triton). Exits 1 if any row failed.
 
-What it cannot see: XLA's compile on the card (Triton's passes to PTX, register and shared
-memory limits, autotuning) and anything at run time. Those still need the card.
+Where Triton is installed (`.venv_card` has the image's triton 3.6.0), each Pallas kernel's
+Triton IR is also compiled for sm_90 (`--triton-arch`), and its registers, spills and shared
+memory are checked against an H100's SM: a kernel that would not launch fails its row.
+
+What it cannot see: XLA's own compile on the card (XLA builds its own Triton, not the package),
+autotuning, memory at the card's batch sizes, and anything at run time. Those still need the card.
 """
 
 from __future__ import annotations
@@ -76,6 +80,92 @@ def custom_calls(module: str) -> dict[str, int]:
     return dict(collections.Counter(re.findall(r"custom_call @([\w$.]+)", module)))
 
 
+def triton_kernels(module: str) -> list[dict]:
+    """The Pallas kernels of a lowered module, once each: name, Triton IR as text, and the warps
+    and pipeline stages that XLA would compile it with."""
+    from jax._src.interpreters import mlir
+    from jax._src.lib.mlir import ir
+    from jax._src.lib.triton import dialect
+
+    found = {}
+    with mlir.make_ir_context():
+        def visit(op):
+            if (op.name == "stablehlo.custom_call"
+                    and ir.StringAttr(op.attributes["call_target_name"]).value == TRITON_TARGETS[0]):
+                config = ir.DictAttr(op.attributes["mhlo.backend_config"])
+                found.setdefault(ir.StringAttr(config["ir"]).value_bytes, (
+                    ir.StringAttr(config["name"]).value, ir.IntegerAttr(config["num_warps"]).value,
+                    ir.IntegerAttr(config["num_stages"]).value))
+            return ir.WalkResult.ADVANCE
+
+        ir.Module.parse(module).operation.walk(visit)
+    kernels = []
+    for bytecode, (name, warps, stages) in found.items():
+        context = ir.Context()
+        dialect.register_dialect(context)
+        context.allow_unregistered_dialects = True
+        text = ir.Module.parse(bytecode, context).operation.get_asm(enable_debug_info=False)
+        kernels.append({"name": name, "num_warps": warps, "num_stages": stages, "ttir": text})
+    return kernels
+
+
+# Run apart from JAX (Triton brings its own LLVM): the IR file -> a cubin for the arch, whose
+# resources the cuobjdump inside Triton's package reads.
+_COMPILE = r"""
+import json, pathlib, re, subprocess, sys
+import triton
+from triton.backends.compiler import GPUTarget
+path, arch, warps, stages = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+kernel = triton.compile(path, target=GPUTarget("cuda", arch, 32), options={"num_warps": warps, "num_stages": stages})
+cubin = pathlib.Path(path).with_suffix(".cubin")
+cubin.write_bytes(kernel.asm["cubin"])
+tool = pathlib.Path(triton.__file__).parent / "backends" / "nvidia" / "bin" / "cuobjdump"
+usage = subprocess.run([str(tool), "-res-usage", str(cubin)], capture_output=True, text=True, check=True).stdout
+print(json.dumps({"triton": triton.__version__, "shared_bytes": kernel.metadata.shared, "res_usage": usage}))
+"""
+# One H100 or H200 SM: 64 Ki registers, at most 255 a thread, 227 KiB of shared memory a block.
+SM90_LIMITS = {"registers_per_sm": 65536, "registers_per_thread": 255, "shared_bytes_per_block": 232448}
+
+
+def resources(res_usage: str, shared_bytes: int, num_warps: int) -> dict:
+    """cuobjdump -res-usage's line for the kernel and Triton's shared memory -> the figures, and
+    what breaks the card's limits (none: it fits)."""
+    m = re.search(r"REG:(\d+) STACK:(\d+) SHARED:(\d+) LOCAL:(\d+)", res_usage)
+    if not m:
+        raise ValueError(f"no resource line in cuobjdump's output: {res_usage!r}")
+    registers, stack, static_shared, local = map(int, m.groups())
+    shared = shared_bytes + static_shared
+    threads = 32 * num_warps
+    broken = [what for what, bad in (
+        (f"{registers} registers a thread > {SM90_LIMITS['registers_per_thread']}",
+         registers > SM90_LIMITS["registers_per_thread"]),
+        (f"{registers * threads} registers a block > {SM90_LIMITS['registers_per_sm']}",
+         registers * threads > SM90_LIMITS["registers_per_sm"]),
+        (f"{shared} bytes of shared memory > {SM90_LIMITS['shared_bytes_per_block']}",
+         shared > SM90_LIMITS["shared_bytes_per_block"])) if bad]
+    blocks_per_sm = min(SM90_LIMITS["registers_per_sm"] // max(registers * threads, 1),
+                        SM90_LIMITS["shared_bytes_per_block"] // max(shared, 1))
+    return {"registers": registers, "spilled_bytes": local, "stack_bytes": stack, "shared_bytes": shared,
+            "blocks_per_sm": blocks_per_sm, "broken": broken}
+
+
+def compile_triton(kernel: dict, arch: int, workdir: pathlib.Path) -> dict:
+    """Compile one kernel's Triton IR with this environment's Triton -> resources(), or raises."""
+    import hashlib
+    import subprocess
+
+    path = workdir / f"{kernel['name']}-{hashlib.sha256(kernel['ttir'].encode()).hexdigest()[:12]}.ttir"
+    path.write_text(kernel["ttir"])
+    run = subprocess.run([sys.executable, "-c", _COMPILE, str(path), str(arch), str(kernel["num_warps"]),
+                          str(kernel["num_stages"])], capture_output=True, text=True, timeout=600)
+    if run.returncode:
+        last = (run.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"Triton could not compile {kernel['name']}: {last}")
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    return {"name": kernel["name"], "triton": out["triton"], "num_warps": kernel["num_warps"],
+            "num_stages": kernel["num_stages"], **resources(out["res_usage"], out["shared_bytes"], kernel["num_warps"])}
+
+
 PROGRAMS = ("iteration", "match")
 """iteration: the fused trainer's jitted iteration (rollout, both roles' PPO and estimator
 updates). match: the match runner that `checkpoint_outcomes.py` and the evaluator play whole
@@ -105,7 +195,7 @@ def _program(name: str, trainer, key):
 
 
 def lower_setting(config: str | None, overrides: dict, programs, device_kind: str,
-                  num_envs: int | None) -> list[dict]:
+                  num_envs: int | None, arch: int | None = None) -> list[dict]:
     """Export one setting's programs for cuda -> a row each. The programs' own errors are what
     this reports, so none is raised: a row says at which stage it failed, and why."""
     import jax
@@ -128,9 +218,19 @@ def lower_setting(config: str | None, overrides: dict, programs, device_kind: st
             fn, args = _program(name, trainer, key)
             stage = "lower"
             module, saw_device = export_for_cuda(fn, *args, device_kind=device_kind)
-            rows.append({"program": name, "ok": True, "custom_calls": custom_calls(module),
-                         "module_chars": len(module), "abstract_device": device_kind if saw_device else None,
-                         "seconds": round(time.perf_counter() - t0, 2)})
+            row = {"program": name, "ok": True, "custom_calls": custom_calls(module), "module_chars": len(module),
+                   "abstract_device": device_kind if saw_device else None}
+            if arch is not None:
+                stage = "triton"
+                import tempfile
+
+                with tempfile.TemporaryDirectory() as workdir:
+                    row["triton_kernels"] = [compile_triton(k, arch, pathlib.Path(workdir))
+                                             for k in triton_kernels(module)]
+                broken = [b for k in row["triton_kernels"] for b in k["broken"]]
+                if broken:
+                    row.update(ok=False, stage=stage, error="; ".join(broken))
+            rows.append({**row, "seconds": round(time.perf_counter() - t0, 2)})
         except Exception as error:  # noqa: BLE001
             rows.append({"program": name, **_failure(stage, error, t0)})
     return rows
@@ -172,19 +272,38 @@ def main(argv=None) -> int:
     parser.add_argument("--num-envs", type=int, help="train.num_envs (default: the profile's)")
     parser.add_argument("--device-kind", default="NVIDIA H100 80GB HBM3",
                         help="the GPU that Pallas's Triton lowering targets")
+    parser.add_argument("--triton-arch", default="auto",
+                        help="compile each Pallas kernel's Triton IR for this compute capability (90: H100 "
+                             "and H200) with the installed Triton, and check the SM's limits; 'auto': 90 "
+                             "where Triton is installed, else not; 'none': do not")
     parser.add_argument("--json", type=pathlib.Path, help="also write the rows here")
     args = parser.parse_args(argv)
     if args.config and not pathlib.Path(args.config).is_file():
         parser.error(f"--config {args.config}: no such file")
     settings = [(text, parse_setting(text)) for text in args.settings]  # exits on a malformed one
+    import importlib.util
+
+    has_triton = importlib.util.find_spec("triton") is not None
+    if args.triton_arch == "auto":
+        arch = 90 if has_triton else None
+    elif args.triton_arch == "none":
+        arch = None
+    elif not args.triton_arch.isdigit():
+        parser.error(f"--triton-arch {args.triton_arch!r}: a compute capability like 90, auto or none")
+    elif not has_triton:
+        parser.error("--triton-arch: Triton is not installed here (card_preflight.sh's .venv_card has it)")
+    else:
+        arch = int(args.triton_arch)
 
     import os
 
     os.environ.setdefault("JAX_PLATFORMS", "cpu")  # lowering only: nothing here needs a device
-    report = {"versions": versions(), "config": args.config, "rows": []}
-    print(f"lowering for cuda with {', '.join(f'{k} {v}' for k, v in report['versions'].items() if v)}", flush=True)
+    report = {"versions": versions(), "config": args.config, "triton_arch": arch, "rows": []}
+    print(f"lowering for cuda with {', '.join(f'{k} {v}' for k, v in report['versions'].items() if v)}; "
+          + (f"Pallas kernels compiled by Triton for sm_{arch}" if arch else "Pallas kernels not compiled"),
+          flush=True)
     for text, overrides in settings:
-        for row in lower_setting(args.config, overrides, args.programs, args.device_kind, args.num_envs):
+        for row in lower_setting(args.config, overrides, args.programs, args.device_kind, args.num_envs, arch):
             row = {"setting": text, "overrides": overrides, **row}
             report["rows"].append(row)
             status = "ok" if row["ok"] else f"FAILED at {row['stage']}: {row['error']}" + (
@@ -192,6 +311,10 @@ def main(argv=None) -> int:
             calls = ", ".join(f"{k} x{v}" for k, v in sorted(row.get("custom_calls", {}).items()))
             print(f"{text or '(profile)':<56} {row['program']:<9} {row['seconds']:6.1f} s  {status}"
                   + (f"  custom calls: {calls}" if calls else ""), flush=True)
+            for k in row.get("triton_kernels", []):
+                print(f"    {k['name']}: Triton {k['triton']}, {k['num_warps']} warps, {k['registers']} registers, "
+                      f"{k['spilled_bytes']} B spilled, {k['shared_bytes']} B shared, {k['blocks_per_sm']} blocks/SM",
+                      flush=True)
     if args.json:
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     return 0 if all(r["ok"] for r in report["rows"]) else 1

@@ -8,8 +8,9 @@
 #
 # Builds .venv_card once (again when benchmarks/card_image.txt or .whl_train changes): Python
 # 3.12 (PYTHON312, else python3.12 on PATH, else pyenv's newest 3.12), the image's jax, flax,
-# optax and numpy from card_image.txt, and .whl_train installed --no-deps as the card installs
-# it. Arguments go to card_lowering.py.
+# optax, numpy and Triton from card_image.txt, and .whl_train installed --no-deps as the card
+# installs it. Arguments go to card_lowering.py; with Triton there, it also compiles each Pallas
+# kernel for sm_90 and checks registers and shared memory against an H100's SM.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=${CARD_VENV:-.venv_card}

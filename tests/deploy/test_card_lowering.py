@@ -31,6 +31,31 @@ def test_the_point_kernel_lowers_to_triton_for_cuda_and_to_the_interpreter_on_cp
     assert "xla.gpu.triton" not in on_cpu  # the same traced program runs in Pallas's interpreter here
 
 
+def test_the_kernel_s_triton_ir_comes_out_of_the_lowered_module_once():
+    def twice(rho_a, rho_b, *rest):  # two calls of one kernel, on different inputs
+        return point_kernel.pooled_points(rho_a, *rest, 1e-6), point_kernel.pooled_points(rho_b, *rest, 1e-6)
+
+    rho, *rest = kernel_args()
+    module, _ = card_lowering.export_for_cuda(jax.jit(twice), rho, rho, *rest)
+    assert card_lowering.custom_calls(module)["__gpu$xla.gpu.triton"] == 2
+    [kernel] = card_lowering.triton_kernels(module)  # the same kernel twice is compiled once
+    assert kernel["name"] == "kernel" and kernel["num_warps"] == 4 and kernel["num_stages"] == 3
+    assert "tt.func public @kernel" in kernel["ttir"] and "tt.dot" in kernel["ttir"]
+    assert "loc(" not in kernel["ttir"]  # Triton's parser is given no debug locations
+
+
+def test_a_kernel_s_resources_are_read_and_checked_against_an_h100_s_sm():
+    usage = " Function kernel:\n  REG:207 STACK:0 SHARED:1024 LOCAL:0 CONSTANT[0]:608 TEXTURE:0\n"
+    fits = card_lowering.resources(usage, shared_bytes=75776, num_warps=4)
+    assert fits == {"registers": 207, "spilled_bytes": 0, "stack_bytes": 0, "shared_bytes": 76800,
+                    "blocks_per_sm": 2, "broken": []}  # 207 x 128 threads: two blocks fill the registers
+    too_big = card_lowering.resources(usage, shared_bytes=240000, num_warps=8)
+    assert len(too_big["broken"]) == 1 and "shared memory" in too_big["broken"][0]  # 207 x 256 still fits
+    assert len(card_lowering.resources(usage, shared_bytes=0, num_warps=16)["broken"]) == 1  # 207 x 512 does not
+    with pytest.raises(ValueError, match="no resource line"):
+        card_lowering.resources("cuobjdump: fatal", 0, 4)
+
+
 def test_a_kernel_that_triton_cannot_take_is_caught_on_this_cpu(monkeypatch):
     # Triton wants power-of-two blocks: a 96-point chunk is what the card would refuse.
     monkeypatch.setattr(point_kernel, "CHUNK", 96)
@@ -41,7 +66,8 @@ def test_a_kernel_that_triton_cannot_take_is_caught_on_this_cpu(monkeypatch):
 def test_the_trainer_and_the_match_runner_lower_for_cuda_and_a_bad_setting_is_a_failed_row(tmp_path, capsys):
     out = tmp_path / "lowering.json"
     rc = card_lowering.main(["--config", str(ROOT / "deploy/recipes/fused_cpu.toml"), "--num-envs", "8",
-                             "--settings", "", "env.arena.half_size_m=-1", "--json", str(out)])
+                             "--settings", "", "env.arena.half_size_m=-1", "--triton-arch", "none",
+                             "--json", str(out)])
     assert rc == 1  # one setting failed
     rows = json.loads(out.read_text())["rows"]
     assert [(r["setting"], r["program"], r["ok"]) for r in rows] == [

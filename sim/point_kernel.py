@@ -44,10 +44,13 @@ def reference(rho, slope, fixed, w, b, scale, bias, eps):
     return jnp.max(_layer_norm(_elu(h @ w + b), scale, bias, eps), axis=-2)
 
 
-def _fused(rho, slope, fixed, w, b, scale, bias, eps):
+def forward(rho, slope, fixed, w, b, scale, bias, eps, chunk_points=None, num_warps=None):
+    """rho [A, K] float32 -> [A, C2]: the kernel alone, with its tiling open for
+    `benchmarks/point_kernel_sweep.py` (chunk_points: default CHUNK; num_warps: Triton's, 4)."""
+    chunk_points = CHUNK if chunk_points is None else chunk_points
     agents, points = rho.shape
     # Triton wants every block dimension a power of two; the loop stops at the last real chunk.
-    padded, chunks = max(pl.next_power_of_2(points), CHUNK), pl.cdiv(points, CHUNK)
+    padded, chunks = max(pl.next_power_of_2(points), chunk_points), pl.cdiv(points, chunk_points)
     rho = jnp.pad(rho, ((0, 0), (0, padded - points)))
     slope = jnp.pad(slope, ((0, padded - points), (0, 0)))
     fixed = jnp.pad(fixed, ((0, padded - points), (0, 0)))
@@ -57,11 +60,12 @@ def _fused(rho, slope, fixed, w, b, scale, bias, eps):
         w_, b_, scale_, bias_ = w_ref[...], b_ref[...], scale_ref[...], bias_ref[...]
 
         def chunk(i, running_max):
-            start = pl.multiple_of(i * CHUNK, CHUNK)
-            r = rho_ref[0, pl.ds(start, CHUNK)]
-            h = _elu(r[:, None] * slope_ref[pl.ds(start, CHUNK), :] + fixed_ref[pl.ds(start, CHUNK), :])
+            start = pl.multiple_of(i * chunk_points, chunk_points)
+            r = rho_ref[0, pl.ds(start, chunk_points)]
+            h = _elu(r[:, None] * slope_ref[pl.ds(start, chunk_points), :]
+                     + fixed_ref[pl.ds(start, chunk_points), :])
             y = _layer_norm(_elu(jnp.dot(h, w_) + b_[None, :]), scale_[None, :], bias_[None, :], eps)
-            index = start + jax.lax.broadcasted_iota(jnp.int32, (CHUNK, c2), 0)
+            index = start + jax.lax.broadcasted_iota(jnp.int32, (chunk_points, c2), 0)
             y = jnp.where(index < points, y, -jnp.inf)  # the padding never wins the max
             return jnp.maximum(running_max, jnp.max(y, axis=0))
 
@@ -79,7 +83,7 @@ def _fused(rho, slope, fixed, w, b, scale, bias, eps):
         # Written for Triton, whose loads read global memory a tile at a time. Named, since
         # jax 0.9.2 otherwise lowers to Mosaic GPU, which stages whole blocks in shared memory:
         # 1.08 MB against the H100's 227 KiB (benchmarks/card_lowering.py found it).
-        compiler_params=pl_triton.CompilerParams())
+        compiler_params=pl_triton.CompilerParams(num_warps=num_warps))
     args = (rho, slope, fixed, w, b, scale, bias)
     # Chosen where the program is lowered, not where it is traced: Pallas's interpreter on CPU,
     # Triton on a GPU, so a program traced here can also be lowered for CUDA
@@ -93,7 +97,7 @@ def pooled_points(rho, slope, fixed, w, b, scale, bias, eps):
     """rho [..., K] -> the max-pooled per-point features [..., C2] (float32)."""
     lead = rho.shape[:-1]
     args = [x.astype(jnp.float32) for x in (rho.reshape(-1, rho.shape[-1]), slope, fixed, w, b, scale, bias)]
-    return _fused(*args, eps).reshape(*lead, w.shape[1])
+    return forward(*args, eps).reshape(*lead, w.shape[1])
 
 
 def _forward(rho, slope, fixed, w, b, scale, bias, eps):

@@ -89,3 +89,17 @@ def test_a_setting_keeps_the_commas_of_its_toml_arrays_and_strings():
     assert parse_setting("") == {}
     with pytest.raises(SystemExit, match="expected key=value"):
         parse_setting("ppo.entropy_coef=0.001,23.5")
+
+
+def test_the_kernel_sweep_agrees_with_the_xla_maths_at_every_tiling(tmp_path):
+    from benchmarks import point_kernel_sweep
+
+    out = tmp_path / "sweep.json"
+    # 200 points: one whole and one padded chunk at 128, seven chunks at 32 (the last one padded).
+    assert point_kernel_sweep.main(["--agents", "3", "--points", "200", "--chunks", "32", "128", "--warps", "4",
+                                    "--repeats", "1", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["variant"] for r in rows] == ["xla", "pallas chunk 32 warps 4", "pallas chunk 128 warps 4"]
+    assert all(r["max_abs_diff"] < 1e-4 and r["median_ms"] > 0 for r in rows)
+    with pytest.raises(SystemExit):
+        point_kernel_sweep.main(["--chunks", "96"])  # not a power of two: refused before anything runs

@@ -16,11 +16,11 @@ from sim import point_kernel
 A, K, C1, C2 = 8192, 3600, 32, 64
 args = [jax.ShapeDtypeStruct(s, jnp.float32) for s in [(A, K), (K, C1), (K, C1), (C1, C2), (C2,), (C2,), (C2,)]]
 for chunk in (32, 64, 128, 256):
-    point_kernel.CHUNK = chunk
-    module, _ = card_lowering.export_for_cuda(jax.jit(lambda *a: point_kernel.pooled_points(*a, 1e-6)), *args)
     for warps in (2, 4, 8):
+        fn = jax.jit(lambda *a, c=chunk, w=warps: point_kernel.forward(*a, 1e-6, chunk_points=c, num_warps=w))
+        module, _ = card_lowering.export_for_cuda(fn, *args)
         [kernel] = card_lowering.triton_kernels(module)
-        kernel["num_warps"] = warps
+        assert kernel["num_warps"] == warps
         with tempfile.TemporaryDirectory() as d:
             r = card_lowering.compile_triton(kernel, 90, pathlib.Path(d))
         print(f"CHUNK {chunk:4d} warps {warps}: {r['registers']} registers, {r['spilled_bytes']} B spilled, "

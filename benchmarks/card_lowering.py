@@ -30,10 +30,16 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
+import hashlib
+import importlib.util
 import json
+import os
 import pathlib
 import re
+import subprocess
 import sys
+import tempfile
 import time
 import traceback
 
@@ -48,31 +54,29 @@ TRITON_TARGETS = ("__gpu$xla.gpu.triton", "triton_kernel_call")
 
 
 def abstract_gpu(device_kind: str):
-    """A context in which lowering sees `device_kind` as the GPU, or None where this jax's
-    AbstractMesh takes no abstract device (jax 0.9.2's Triton lowering then assumes its own
-    fallback compute capability, 8.0)."""
+    """-> (a context in which lowering sees `device_kind` as the GPU, whether it does). It does
+    not where this jax's AbstractMesh takes no abstract device (jax 0.9.2's Triton lowering then
+    assumes its own fallback compute capability, 8.0)."""
     from jax.sharding import AbstractDevice, AbstractMesh, use_abstract_mesh
 
     try:
         device = AbstractDevice(device_kind=device_kind, num_cores=None, platform="gpu")
-        return use_abstract_mesh(AbstractMesh((1,), ("x",), abstract_device=device))
+        return use_abstract_mesh(AbstractMesh((1,), ("x",), abstract_device=device)), True
     except TypeError:
-        return None
+        return contextlib.nullcontext(), False
 
 
 def export_for_cuda(fn, *args, device_kind: str = "NVIDIA H100 80GB HBM3") -> tuple[str, bool]:
     """`jax.export` the jitted `fn` at `args` (arrays or ShapeDtypeStructs) for cuda ->
     (the lowered module's text, whether lowering saw `device_kind`). Raises what lowering raises."""
-    import contextlib
-
     from jax import export
 
-    gpu = abstract_gpu(device_kind)
-    with gpu if gpu is not None else contextlib.nullcontext():
+    gpu, saw_device = abstract_gpu(device_kind)
+    with gpu:
         exported = export.export(
             fn, platforms=["cuda"],
             disabled_checks=[export.DisabledSafetyCheck.custom_call(t) for t in TRITON_TARGETS])(*args)
-    return exported.mlir_module(), gpu is not None
+    return exported.mlir_module(), saw_device
 
 
 def custom_calls(module: str) -> dict[str, int]:
@@ -151,9 +155,6 @@ def resources(res_usage: str, shared_bytes: int, num_warps: int) -> dict:
 
 def compile_triton(kernel: dict, arch: int, workdir: pathlib.Path) -> dict:
     """Compile one kernel's Triton IR with this environment's Triton -> resources(), or raises."""
-    import hashlib
-    import subprocess
-
     path = workdir / f"{kernel['name']}-{hashlib.sha256(kernel['ttir'].encode()).hexdigest()[:12]}.ttir"
     path.write_text(kernel["ttir"])
     run = subprocess.run([sys.executable, "-c", _COMPILE, str(path), str(arch), str(kernel["num_warps"]),
@@ -222,8 +223,6 @@ def lower_setting(config: str | None, overrides: dict, programs, device_kind: st
                    "abstract_device": device_kind if saw_device else None}
             if arch is not None:
                 stage = "triton"
-                import tempfile
-
                 with tempfile.TemporaryDirectory() as workdir:
                     row["triton_kernels"] = [compile_triton(k, arch, pathlib.Path(workdir))
                                              for k in triton_kernels(module)]
@@ -281,8 +280,6 @@ def main(argv=None) -> int:
     if args.config and not pathlib.Path(args.config).is_file():
         parser.error(f"--config {args.config}: no such file")
     settings = [(text, parse_setting(text)) for text in args.settings]  # exits on a malformed one
-    import importlib.util
-
     has_triton = importlib.util.find_spec("triton") is not None
     if args.triton_arch == "auto":
         arch = 90 if has_triton else None
@@ -294,9 +291,6 @@ def main(argv=None) -> int:
         parser.error("--triton-arch: Triton is not installed here (card_preflight.sh's .venv_card has it)")
     else:
         arch = int(args.triton_arch)
-
-    import os
-
     os.environ.setdefault("JAX_PLATFORMS", "cpu")  # lowering only: nothing here needs a device
     report = {"versions": versions(), "config": args.config, "triton_arch": arch, "rows": []}
     print(f"lowering for cuda with {', '.join(f'{k} {v}' for k, v in report['versions'].items() if v)}; "

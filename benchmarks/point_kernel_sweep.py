@@ -68,7 +68,7 @@ def sweep(agents: int, points: int, c1: int, c2: int, chunks, warps, repeats: in
     for chunk in chunks:
         for num_warps in warps:
             name = f"pallas chunk {chunk} warps {num_warps}"
-            fn = jax.jit(lambda *a, c=chunk, nw=num_warps: point_kernel.forward(*a, eps, chunk_points=c,
+            fn = jax.jit(lambda *a, c=chunk, nw=num_warps: point_kernel.fused(*a, eps, chunk_points=c,
                                                                                  num_warps=nw))
             try:
                 compile_s, times, out = time_variant(fn, args, repeats)

@@ -44,7 +44,7 @@ def reference(rho, slope, fixed, w, b, scale, bias, eps):
     return jnp.max(_layer_norm(_elu(h @ w + b), scale, bias, eps), axis=-2)
 
 
-def forward(rho, slope, fixed, w, b, scale, bias, eps, chunk_points=None, num_warps=None):
+def fused(rho, slope, fixed, w, b, scale, bias, eps, chunk_points=None, num_warps=None):
     """rho [A, K] float32 -> [A, C2]: the kernel alone, with its tiling open for
     `benchmarks/point_kernel_sweep.py` (chunk_points: default CHUNK; num_warps: Triton's, 4)."""
     chunk_points = CHUNK if chunk_points is None else chunk_points
@@ -97,7 +97,7 @@ def pooled_points(rho, slope, fixed, w, b, scale, bias, eps):
     """rho [..., K] -> the max-pooled per-point features [..., C2] (float32)."""
     lead = rho.shape[:-1]
     args = [x.astype(jnp.float32) for x in (rho.reshape(-1, rho.shape[-1]), slope, fixed, w, b, scale, bias)]
-    return forward(*args, eps).reshape(*lead, w.shape[1])
+    return fused(*args, eps).reshape(*lead, w.shape[1])
 
 
 def _forward(rho, slope, fixed, w, b, scale, bias, eps):

@@ -17,7 +17,7 @@ A, K, C1, C2 = 8192, 3600, 32, 64
 args = [jax.ShapeDtypeStruct(s, jnp.float32) for s in [(A, K), (K, C1), (K, C1), (C1, C2), (C2,), (C2,), (C2,)]]
 for chunk in (32, 64, 128, 256):
     for warps in (2, 4, 8):
-        fn = jax.jit(lambda *a, c=chunk, w=warps: point_kernel.forward(*a, 1e-6, chunk_points=c, num_warps=w))
+        fn = jax.jit(lambda *a, c=chunk, w=warps: point_kernel.fused(*a, 1e-6, chunk_points=c, num_warps=w))
         module, _ = card_lowering.export_for_cuda(fn, *args)
         [kernel] = card_lowering.triton_kernels(module)
         assert kernel["num_warps"] == warps

@@ -14,7 +14,7 @@
 #      `cat OUT/full_vision.tar.part* | tar -xf - -C DEST` gives its metrics, latest checkpoint
 #      pair, log and, when ≤ 8 MiB, its JAX cache)
 #   [WAIT_S=20] bash benchmarks/constrained_gpu.sh train-bg NAME SECONDS [SEED_DIR]
-#     (NAME: partial_vision, full_vision, partial_vision_stdcap, partial_vision_flat, ...: a train chunk of
+#     (NAME: partial_vision, full_vision, partial_vision_flat, ...: a train chunk of
 #      deploy/recipes/fused_gpu_<NAME>.toml in runs/gpu_<NAME>, started in its own process session
 #      so that it outlives the device call and keeps training while the machine stays warm, which
 #      saves each chained call the trainer's restart and its first, short-episode-only iterations;

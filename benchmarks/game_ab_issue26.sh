@@ -7,6 +7,7 @@
 #   quick, c, d  four arms, SEEDS default 0: four runs a call (what a 530 s call fits at ~190
 #                iterations; quick and c ran on 2026-12-21, RESULTS.md);
 #   pair, e      two arms, for a call with less device time left;
+#   f            four arms against the capped default, SEEDS default 0;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 # MAX_ITERATIONS: another call's common iteration, so that calls compare at equal iterations.
@@ -78,16 +79,29 @@ set_d=(--arm std_cap_1.2 ppo.max_action_std=1.2
 # shellcheck disable=SC2046,SC2086
 set_e=(--arm isaaclab_like $motor env.actuators.action_clip=100.0
        --arm prey14_entropy_0.001 env.reward.prey.instinct=14.0 ppo.entropy_coef=0.001)
+# Sets quick to e were written when the std was uncapped by default; they keep that default
+# (UNCAPPED below). Set f is against the capped default that set d picked (2026-12-22): there the
+# std sits at the cap all run long, both roles run and the prey wins 47% and 60% at iteration
+# 400, but 13-21% of episodes end in a fall, at 1.6-2.0 m/s (the paper: 10%, 0.66-0.72 m/s).
+# Fewer falls: a lower cap, a smaller bonus (so the std can fall below the cap), or IsaacLab's
+# motor (less speed headroom); and the uncapped default again, to 400 iterations this time.
+# shellcheck disable=SC2046,SC2086
+set_f=(--arm uncapped ppo.max_action_std=inf
+       --arm std_cap_1.0 ppo.max_action_std=1.0
+       --arm capped_entropy_0.003 ppo.entropy_coef=0.003
+       --arm capped_isaaclab_motor $motor)
+uncapped=(ppo.max_action_std=inf)
 case $set_name in
   quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
   pair) arms=("${set_pair[@]}") seeds=${seeds:-0} ;;
   c) arms=("${set_c[@]}") seeds=${seeds:-0} ;;
   d) arms=("${set_d[@]}") seeds=${seeds:-0} ;;
   e) arms=("${set_e[@]}") seeds=${seeds:-0} ;;
+  f) arms=("${set_f[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=
@@ -115,7 +129,7 @@ fi
 # shellcheck disable=SC2086
 python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-reserve-s "${EVAL_RESERVE_S:-130}" \
   --num-envs 2048 --seeds $seeds --mps "${resume[@]}" \
-  --max-iterations "$iterations" --common env.random_episode_start=true "${arms[@]}" \
+  --max-iterations "$iterations" --common env.random_episode_start=true "${uncapped[@]}" "${arms[@]}" \
   --pack "$out/ab_$tag.tar.gz"
 rc=$?
 if [[ -n ${KEEP_STATE:-} ]]; then  # this call's runs only (the folder may hold more)

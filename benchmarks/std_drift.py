@@ -117,7 +117,8 @@ def main(argv=None):
     for name in args.arms:
         beta, clip, entropy_coef, scale = ARMS[name]
         num_envs = args.num_envs * scale
-        arm_cfg = dataclasses.replace(cfg.ppo.for_role("prey"), entropy_coef=entropy_coef)
+        # Uncapped: the drift is what the default cap (ppo.max_action_std) stops.
+        arm_cfg = dataclasses.replace(cfg.ppo.for_role("prey"), entropy_coef=entropy_coef, max_action_std=None)
         start = time.perf_counter()
         stds = run_arm(networks, arm_cfg, horizon, num_envs, args.iterations, beta, clip, args.sigma, args.seed)
         seconds = time.perf_counter() - start

@@ -34,12 +34,14 @@ class RolePPO:
     learning_rate: float | None = None
     entropy_coef: float | None = None
     max_action_std: float | None = None
-    """An unset shared cap can be set per role; a set one cannot be lifted for one role."""
+    """The role's own cap; `inf` lifts the shared one for this role."""
 
     def __post_init__(self):
         for name, lowest_ok in (("learning_rate", False), ("entropy_coef", True), ("max_action_std", False)):
             value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and (value >= 0 if lowest_ok else value > 0)):
+            if value is None or (name == "max_action_std" and value == math.inf):  # a cap may be lifted
+                continue
+            if not (math.isfinite(value) and (value >= 0 if lowest_ok else value > 0)):
                 raise ValueError(f"ppo.<role>.{name} must be {'>= 0' if lowest_ok else 'positive'} (or unset), "
                                  f"got {value}")
 
@@ -59,12 +61,15 @@ class PPOConfig:
     epochs: int = 4
     minibatches: int = 4
     normalize_advantages: bool = True
-    max_action_std: float | None = None
+    max_action_std: float | None = 1.2
     """Upper bound on the policy's action std, kept by projecting the learned log-std after every
-    optimiser step (so the policy gradient can still lower it). The env clips actions to [-1, 1],
-    where noise past the clip costs the reward little, and the entropy bonus alone then grows the
-    std without bound: 1.2 -> 8-13 over 680 vision iterations (RESULTS.md, issue 10). None keeps
-    the paper's unbounded std."""
+    optimiser step (so the policy gradient can still lower it); 1.2 is the std a policy starts at
+    (sim.networks.INIT_STD). The env clips actions to [-1, 1], where noise past the clip costs the
+    reward little, and the entropy bonus alone then grows the std without bound: 1.2 -> 8-13 over
+    680 vision iterations (issue 10), and in the self-play game the losing role's std climbs to
+    2.4-3.0 while it stops learning to run. Capped, both roles run and the prey wins 47% and 60%
+    (two seeds) of whole episodes at iteration 400, against 2-3% uncapped at 190 (RESULTS.md,
+    issue 26). `inf` (or None) keeps the paper's unbounded std."""
 
     predator: RolePPO = RolePPO()
     """[ppo.predator]: the predator's own values of the keys RolePPO names."""
@@ -73,7 +78,9 @@ class PPOConfig:
 
     def __post_init__(self):
         if self.max_action_std is not None and not self.max_action_std > 0:
-            raise ValueError(f"ppo.max_action_std must be positive (or unset), got {self.max_action_std}")
+            raise ValueError(f"ppo.max_action_std must be positive (inf: no cap), got {self.max_action_std}")
+        if self.max_action_std == math.inf:  # TOML has no null: inf is how a profile says "no cap"
+            object.__setattr__(self, "max_action_std", None)
 
     def for_role(self, role: str) -> PPOConfig:
         """The config one role's learner runs: the shared values with the role's own applied."""

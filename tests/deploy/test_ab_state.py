@@ -106,6 +106,8 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     assert argv[argv.index("std_cap_1.2") + 1] == "ppo.max_action_std=1.2"
     assert argv[argv.index("no_action_clip") + 1] == "env.actuators.action_clip=100.0"
     assert "--resume" in argv and argv[argv.index("--max-iterations") + 1] == "190"
+    common = argv[argv.index("--common") + 1:argv.index("--arm")]
+    assert common == ["env.random_episode_start=true", "ppo.max_action_std=inf"]  # set d's uncapped default
     assert argv[argv.index("--out") + 1] == f"{tmp}/ab_d_s0"
     assert (out / "ab_state.sha256").is_file() and (out / "ab_state.tar.part00").is_file()
     listing = subprocess.run(f"cat {out}/ab_state.tar.part* | tar -tf -", shell=True, capture_output=True, text=True)
@@ -124,5 +126,13 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     listing = subprocess.run(["tar", "-tf", out / "jax_cache.part00.tar"], capture_output=True, text=True)
     assert "jit_train_step-0123-cache" in listing.stdout.split()
 
+    # Set f is against the capped default: only its own arm lifts the cap.
+    run = bash(script, "f", out, 300, cwd=ROOT, env={k: v for k, v in dict(env, ONLY="uncapped std_cap_1.0").items()
+                                                     if k not in ("KEEP_STATE", "RESUME")})
+    assert run.returncode == 0, run.stderr + run.stdout
+    argv = record.read_text().split("\n")
+    assert argv[argv.index("--common") + 1:argv.index("--arm")] == ["env.random_episode_start=true"]
+    assert [argv[i + 1:i + 3] for i, a in enumerate(argv) if a == "--arm"] == [
+        ["uncapped", "ppo.max_action_std=inf"], ["std_cap_1.0", "ppo.max_action_std=1.0"]]
     run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
     assert run.returncode == 2 and "names no arm" in run.stderr

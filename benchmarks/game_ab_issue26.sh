@@ -80,7 +80,7 @@ set_d=(--arm std_cap_1.2 ppo.max_action_std=1.2
 set_e=(--arm isaaclab_like $motor env.actuators.action_clip=100.0
        --arm prey14_entropy_0.001 env.reward.prey.instinct=14.0 ppo.entropy_coef=0.001)
 # Sets quick to e were written when the std was uncapped by default; they keep that default
-# (UNCAPPED below). Set f is against the capped default that set d picked (2026-12-22): there the
+# (`uncapped` below). Set f is against the capped default that set d picked (2026-12-22): there the
 # std sits at the cap all run long, both roles run and the prey wins 47% and 60% at iteration
 # 400, but 13-21% of episodes end in a fall, at 1.6-2.0 m/s (the paper: 10%, 0.66-0.72 m/s).
 # Fewer falls: a lower cap, a smaller bonus (so the std can fall below the cap), or IsaacLab's

@@ -67,9 +67,10 @@ class PPOConfig:
     (sim.networks.INIT_STD). The env clips actions to [-1, 1], where noise past the clip costs the
     reward little, and the entropy bonus alone then grows the std without bound: 1.2 -> 8-13 over
     680 vision iterations (issue 10), and in the self-play game the losing role's std climbs to
-    2.4-3.0 while it stops learning to run. Capped, both roles run and the prey wins 47% and 60%
-    (two seeds) of whole episodes at iteration 400, against 2-3% uncapped at 190 (RESULTS.md,
-    issue 26). `inf` (or None) keeps the paper's unbounded std."""
+    2.4-3.0 while it stops learning to run. Capped, the prey wins 8-12% of whole episodes at
+    iteration 190 (2-3% uncapped, two seeds each), and by iteration 400 both roles run and the
+    prey wins 47% and 60% (RESULTS.md, issue 26). `inf` (or None) keeps the paper's unbounded
+    std; a run resumed from before this default resumes capped unless it says `inf`."""
 
     predator: RolePPO = RolePPO()
     """[ppo.predator]: the predator's own values of the keys RolePPO names."""

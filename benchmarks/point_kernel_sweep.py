@@ -4,13 +4,14 @@ several chunk sizes and warp counts (issue 30, item 4).
     python3 benchmarks/point_kernel_sweep.py --chunks 32 64 128 --warps 4 8 --json $OUT/point_kernel.json
 
 On sm_90 the kernel as built (128-point chunks, 4 warps) uses 207 registers a thread: 2 blocks,
-8 warps an SM. Smaller chunks and more warps cut the registers (benchmarks/card_lowering.py and
-RESULTS.md, 2026-12-22). This times whether that pays. The default shapes are the full-vision
-rollout step at 4096 envs: 8192 agents x 3600 rays, 32 -> 64 channels. Inputs are random, and
-the same for every variant. Each row is one variant: compile seconds, the median of --repeats
-timed calls, its speed against the XLA row, and its largest difference from the XLA row (the
-card's float32 products run in TF32 on both paths, so expect ~1e-3, not 1e-6). On CPU the
-kernel runs in Pallas's interpreter, so the times mean nothing there: keep the shapes small.
+8 warps an SM. Smaller chunks and more warps cut the registers (benchmarks/card_lowering.py),
+and this times whether that pays: on an H100 it did not (2026-12-22, RESULTS.md: 128 and 4 are
+the fastest, 6.0x the XLA maths). The default shapes are the full-vision rollout step at 4096
+envs: 8192 agents x 3600 rays, 32 -> 64 channels. Inputs are random, and the same for every
+variant. Each row is one variant: compile seconds, the median of --repeats timed calls, its speed
+against the XLA row, and its largest difference from the XLA row (1.4e-6 at most on the H100).
+On CPU the kernel runs in Pallas's interpreter, so the times mean nothing there: keep the shapes
+small.
 """
 
 from __future__ import annotations

@@ -88,8 +88,7 @@ def fused(rho, slope, fixed, w, b, scale, bias, eps, chunk_points=None, num_warp
     # Chosen where the program is lowered, not where it is traced: Pallas's interpreter on CPU,
     # Triton on a GPU, so a program traced here can also be lowered for CUDA
     # (benchmarks/card_lowering.py).
-    return jax.lax.platform_dependent(*args, cpu=lambda *a: call(interpret=True)(*a),
-                                      default=lambda *a: call(interpret=False)(*a))
+    return jax.lax.platform_dependent(*args, cpu=call(interpret=True), default=call(interpret=False))
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(7,))

@@ -70,6 +70,9 @@ def main():
     parser.add_argument("--profile", default="gpu")
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--warmup-timeout", type=float, default=600.0)
+    parser.add_argument("--end-by", type=float, metavar="EPOCH_S",
+                        help="stop measuring (and warming up) by this wall-clock time, whatever --seconds says: "
+                             "a device call's limit is hard, and the state must still come back")
     parser.add_argument("--state", help="keep (and resume) the run in this folder instead of a temp one")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one profile key, as `pounce up --set` does (repeatable)")
@@ -110,6 +113,8 @@ def main():
         if up.returncode != 0:
             raise SystemExit(f"deploy up failed: {up.returncode}")
         t_up, deadline = time.monotonic(), time.monotonic() + args.warmup_timeout
+        if args.end_by is not None:
+            deadline = min(deadline, time.monotonic() + args.end_by - time.time())
         start_versions = None
         while True:
             statuses = query_status(session, keys.status_any(run))
@@ -119,11 +124,13 @@ def main():
             if len(versions) == 2 and min(versions[r] - start_versions[r] for r in versions) >= 2:
                 break
             if time.monotonic() > deadline:
-                raise SystemExit(f"the learners did not publish twice in {args.warmup_timeout} s: {versions}")
+                raise SystemExit(f"the learners did not publish twice in {time.monotonic() - t_up:.0f} s: {versions}")
             time.sleep(2.0)
         result["warmup_s"] = round(time.monotonic() - t_up, 1)
         first, t0 = statuses, time.monotonic()
-        time.sleep(args.seconds)
+        seconds = args.seconds if args.end_by is None else max(0.0, min(args.seconds, args.end_by - time.time()))
+        result["seconds_asked"], result["seconds_measured"] = args.seconds, round(seconds, 1)
+        time.sleep(seconds)
         last, dt = query_status(session, keys.status_any(run)), time.monotonic() - t0
         (l0, *_), (l1, _, _, lags, versions) = totals(first), totals(last)
         c0, c1 = counters(first), counters(last)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One chunk of a league run on the card (issue 26, item 4), after
 # `WHEELS=.whl_league bash benchmarks/gpu_session.sh` (python3 benchmarks/gpu_wheels.py league):
-#   [PROFILE=gpu] [CHECKPOINT_EVERY=250] [LEAGUE_SET="SECTION.KEY=VALUE ..."] bash benchmarks/league_chunk.sh OUT_DIR SECONDS [SEED_DIR]
+#   [PROFILE=gpu] [CHECKPOINT_EVERY=250] [LEAGUE_SET="SECTION.KEY=VALUE ..."] [END_BY=EPOCH_S] bash benchmarks/league_chunk.sh OUT_DIR SECONDS [SEED_DIR]
 #   bash benchmarks/league_chunk.sh receive CARRIED_DIR
 # The whole stack of the profile runs for SECONDS after its warm-up (benchmarks/deploy_gpu.py
 # --state), then goes down. Its state (league database and blobs, the learners' latest
@@ -17,6 +17,9 @@
 # The learners register a league checkpoint every CHECKPOINT_EVERY updates (default 250, ~3.5
 # min on an H100): every registered blob stays in the league and travels, and the hour's state
 # must come back in one call (8 files of <= 16 MiB: 6 parts, 90 MiB).
+# END_BY: the wall-clock time (date +%s) by which the stack goes down whatever SECONDS says, so
+# that a long first compile shortens the chunk instead of losing it to the call's hard limit
+# (set it at the call's start: END_BY=$(( $(date +%s) + 520 )) leaves 80 s of a 600 s call).
 # LEAGUE_SET: profile overrides for the whole run (e.g. the game settings issue 26's A/B picked),
 # kept in the state: a later chunk with other overrides is refused, so one hour is one setting.
 set -uo pipefail
@@ -52,6 +55,7 @@ else
   printf '%s' "$settings" > "$state/league_set.txt"
 fi
 sets=()
+[[ -n ${END_BY:-} ]] && sets+=(--end-by "$END_BY")
 for kv in $settings; do sets+=(--set "$kv"); done
 python3 benchmarks/deploy_gpu.py --profile "${PROFILE:-gpu}" --seconds "$seconds" --warmup-timeout 300 \
   --set "learner.checkpoint_every=${CHECKPOINT_EVERY:-250}" "${sets[@]}" --state "$state" > "$out/chunk.json"

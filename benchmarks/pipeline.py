@@ -31,6 +31,7 @@ import unittest.mock
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from services.actor_pool.pace import pace_problem  # noqa: E402
 from services.common import keys  # noqa: E402
 from services.common.plumbing import query_status  # noqa: E402
 from services.common.zenoh_session import ZenohConfig, open_session  # noqa: E402
@@ -239,10 +240,9 @@ def main(argv=None):
             parser.error(f"--mps-actor-threads names a cap twice: {args.mps_actor_threads} (use --repeats)")
     if args.trajectories_per_update is None:
         args.trajectories_per_update = args.workers
-    if args.pace and args.pace * args.workers < args.trajectories_per_update:
-        parser.error(f"--pace {args.pace} x --workers {args.workers} sends fewer trajectories per version than "
-                     f"--trajectories-per-update {args.trajectories_per_update}: every update would wait out the "
-                     "pace timeout")
+    problem = pace_problem(args.pace, args.workers, args.trajectories_per_update, matchmaking=False)
+    if problem:  # the profile's names, as `deploy/up` would say it
+        parser.error(problem)
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="pounce-pipeline-"))
     caps = args.mps_actor_threads or [None]
     runs = {cap: [] for cap in caps}

@@ -1,4 +1,5 @@
-"""Keeps the headline columns of a fused-trainer metrics.jsonl (for committing under runs/).
+"""Keeps the headline columns of a fused trainer's or a service learner's metrics.jsonl (for
+committing under runs/).
 
     python benchmarks/trim_metrics.py runs/x/metrics.jsonl benchmarks/runs/x.jsonl
 """

@@ -360,6 +360,13 @@ def check(path: pathlib.Path) -> None:
         frozen=True)
     profile = load_toml(Profile, path)
     sections = load_deploy(mapping)  # the rules across sections ([deploy] with [ray])
+    from services.actor_pool.pace import pace_problem
+
+    pool = profile.actor_pool
+    problem = pace_problem(pool.max_rollouts_per_version, pool.workers, profile.learner.trajectories_per_update,
+                           pool.matchmaking)
+    if problem:
+        raise ConfigError(problem)
     if sections.deploy.engine == "embedded":
         # Here, where the services will run; a Ray node's image is checked by its services at start.
         problem = profile.env.impl_problem(sections.deploy.platform)

@@ -14,6 +14,27 @@ import threading
 import time
 
 
+def pace_problem(limit: int, workers: int, trajectories_per_update: int, matchmaking: bool) -> str | None:
+    """Why a pace `limit` (trajectories per role per version, per worker) would stall the
+    learners, or None. Each update waits for `trajectories_per_update` trajectories acted with
+    the newest version. Same-era, every worker feeds both roles: the pool sends limit x workers
+    per version. A league opponent feeds only the asking role, so one worker can be a role's only
+    supplier for a whole assignment, and it alone must be able to fill an update. Short of that,
+    every update waits out pace_timeout_s."""
+    if limit <= 0:
+        return None
+    if matchmaking and limit < trajectories_per_update:
+        return (f"actor_pool.max_rollouts_per_version = {limit} is less than learner.trajectories_per_update = "
+                f"{trajectories_per_update}: with matchmaking on, a worker on a league assignment can be its role's "
+                "only supplier, and every update would wait out actor_pool.pace_timeout_s (use 0, or at least "
+                f"{trajectories_per_update})")
+    if limit * workers < trajectories_per_update:
+        return (f"actor_pool.max_rollouts_per_version = {limit} x actor_pool.workers = {workers} sends fewer trajectories "
+                f"per version than learner.trajectories_per_update = {trajectories_per_update}: every update would "
+                "wait out actor_pool.pace_timeout_s")
+    return None
+
+
 class PaceThrottle:
     def __init__(self, limit: int, timeout_s: float):
         self.limit, self.timeout_s = limit, timeout_s

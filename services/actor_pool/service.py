@@ -76,7 +76,8 @@ class ActorPoolConfig:
     max_rollouts_per_version: int = 0
     """Pace (services/actor_pool/pace.py): publish at most this many trajectories per role
     under one param version, then wait for the next version; 0: never wait (the learners'
-    max_policy_lag drops what arrives too stale)."""
+    max_policy_lag drops what arrives too stale). With matchmaking on it must be 0 or at least
+    learner.trajectories_per_update (pace.pace_problem; the profile check refuses less)."""
     pace_timeout_s: float = 10.0
     """The longest a paced worker waits for a new version before it rolls out anyway."""
     devices: tuple[str, ...] = ()
@@ -204,10 +205,15 @@ class Worker:
     # --- opponents ---
 
     def next_assignment(self, session, league) -> Assignment:
-        """Asks matchmaking for an opponent of one learning role (the roles take turns)."""
+        """Asks matchmaking for an opponent of one learning role (the roles take turns).
+
+        Worker i starts its turns at role i: a league opponent feeds only the asking role's
+        learner, so workers that all asked for the same role at once would leave the other
+        role's learner with no trajectories for a whole assignment (the first league hour on
+        the H100, RESULTS.md, issue 26)."""
         from services.common import codec, keys
 
-        role = self.ROLES[self.assignments % len(self.ROLES)]
+        role = self.ROLES[(self.assignments + self.index) % len(self.ROLES)]
         self.assignments += 1
         if not self.cfg.matchmaking or time.monotonic() < self.match_backoff_until:
             return SAME_ERA

@@ -10,6 +10,9 @@ Order of preference:
    p = sigmoid(a_i - b_j), m more games reduce that variance by v^2 m w / (1 + v m w) (one
    Bayesian update of a Gaussian). With `cell_choice = "fewest_games"`, simply the cells with the
    fewest games. Ties go to fewer games, then to newer checkpoints.
+
+A cell that has `max_games` episodes (when > 0) is full and never chosen again: once every cell
+is full the evaluator idles until a new checkpoint arrives, and the card goes to the actors.
 """
 
 from __future__ import annotations
@@ -41,8 +44,9 @@ def uncertainty_gain(bt: BradleyTerry, episodes: int) -> np.ndarray:
 
 
 def choose_cells(games: np.ndarray, cells: int, episodes_per_cell: int, spread: int = 4,
-                 bt: BradleyTerry | None = None, cell_choice: str = "uncertainty") -> list[tuple[int, int]]:
-    """-> up to `cells` distinct (predator index, prey index) pairs.
+                 bt: BradleyTerry | None = None, cell_choice: str = "uncertainty",
+                 max_games: int = 0) -> list[tuple[int, int]]:
+    """-> up to `cells` distinct (predator index, prey index) pairs; [] when every cell is full.
 
     games[i, j]: evaluation episodes played so far between predator i and prey j (rows and
     columns ordered oldest to newest). `bt` must match games' shape when given."""
@@ -51,7 +55,7 @@ def choose_cells(games: np.ndarray, cells: int, episodes_per_cell: int, spread: 
     games = np.asarray(games)
     P, Q = games.shape
     chosen: list[tuple[int, int]] = []
-    taken = np.zeros((P, Q), bool)
+    taken = (games >= max_games) if max_games > 0 else np.zeros((P, Q), bool)  # full cells count as taken
 
     def take(i, j):
         if len(chosen) < cells and not taken[i, j]:

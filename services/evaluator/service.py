@@ -55,6 +55,9 @@ class EvaluatorConfig:
     cells_per_round: int = 16
     """Matrix cells played per round (one batch of cells_per_round x episodes_per_cell envs)."""
     episodes_per_cell: int = 16
+    max_episodes_per_cell: int = 0
+    """A cell with this many episodes is full (0: never): once every cell is full the evaluator
+    waits for new checkpoints instead of replaying full cells, leaving the card to the actors."""
     deterministic: bool = True
     """Mean actions (true) or actions sampled from the policies (false)."""
     spread: int = 4
@@ -86,6 +89,8 @@ class EvaluatorConfig:
     def __post_init__(self):
         if self.cells_per_round < 1 or self.episodes_per_cell < 1:
             raise ValueError("evaluator.cells_per_round and evaluator.episodes_per_cell must be >= 1")
+        if self.max_episodes_per_cell < 0:
+            raise ValueError("evaluator.max_episodes_per_cell must be >= 0 (0: no cap)")
         if self.cell_choice not in CELL_CHOICES:
             raise ValueError(f"evaluator.cell_choice must be one of {CELL_CHOICES}, got {self.cell_choice!r}")
         if self.spread < 1 or self.steps_per_check < 1:
@@ -135,6 +140,7 @@ class Evaluator:
         self.rng = np.random.default_rng(self.cfg.seed)
         self.bad_checkpoints: set[str] = set()
         self.counters = collections.Counter()
+        self.matrix_full = False  # the last look at the league found every cell full
         self.last_round: dict[str, Any] = {}
         self.curves: MetricsLog | None = None  # opened with the first round's line
 
@@ -177,8 +183,6 @@ class Evaluator:
     def play_round(self, league) -> dict[str, Any] | None:
         """Plays one round; -> a summary, or None when the league has nothing to play yet."""
         jax = self.jax
-        if self.runner is None:
-            self.compile()
         checkpoints = league.checkpoints()
         by_role = {r: [c for c in checkpoints if c["role"] == r and c["id"] not in self.bad_checkpoints]
                    for r in ROLES}
@@ -190,7 +194,17 @@ class Evaluator:
         wins, decided, episodes = rt.matrix_counts(predators, preys, matrix["cells"])
         bt = rt.bradley_terry(wins, decided) if decided.sum() else None
         cells = choose_cells(episodes, self.groups, self.cfg.episodes_per_cell, self.cfg.spread, bt,
-                             self.cfg.cell_choice)
+                             self.cfg.cell_choice, self.cfg.max_episodes_per_cell)
+        if not cells:
+            if not self.matrix_full:  # said once per full matrix, not every idle_s
+                progress(log, "every cell of the %d x %d matrix has %d episodes; waiting for new checkpoints",
+                         len(predators), len(preys), self.cfg.max_episodes_per_cell)
+            self.matrix_full = True
+            self.counters["idle_full_matrix"] += 1
+            return None
+        self.matrix_full = False
+        if self.runner is None:
+            self.compile()
         try:
             params = self._stack_params(league, cells, by_role)
         except _BadCheckpoint as err:

@@ -3,7 +3,7 @@
 import threading
 import time
 
-from services.actor_pool.pace import PaceThrottle
+from services.actor_pool.pace import PaceThrottle, pace_problem
 
 
 def test_a_worker_waits_for_a_new_version_after_its_limit():
@@ -66,3 +66,12 @@ def test_limit_zero_never_waits_and_stop_ends_a_wait():
     start = time.monotonic()
     assert not pace.wait(["prey"], stop)
     assert time.monotonic() - start < 2.0 and pace.timeouts == 0
+
+
+def test_a_pace_that_cannot_fill_an_update_is_named():
+    assert pace_problem(0, 1, 8, matchmaking=True) is None  # never waits
+    assert pace_problem(2, 2, 2, matchmaking=True) is None
+    assert pace_problem(1, 2, 2, matchmaking=False) is None  # same-era: two workers send two per version
+    # With league opponents one worker can be a role's only supplier: alone it must fill an update.
+    assert "only supplier" in pace_problem(1, 2, 2, matchmaking=True)
+    assert "sends fewer trajectories" in pace_problem(1, 2, 3, matchmaking=False)

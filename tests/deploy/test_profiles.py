@@ -50,6 +50,11 @@ def test_every_shipped_profile_validates(name):
     ('[ray.num_gpus]\nlearner = -1.0\n', "ray.num_gpus.learner must be in"),
     ('[env]\nimpl = "cuda"\n', "impl must be one of jax, warp"),
     ('[env.warp]\nconstraint_rows_per_env = 0\n', "constraint_rows_per_env must be >= 1"),
+    ('[learner]\ntrajectories_per_update = 2\n[actor_pool]\nworkers = 2\nmax_rollouts_per_version = 1\n',
+     "only supplier"),
+    ('[learner]\ntrajectories_per_update = 3\n[actor_pool]\nworkers = 1\nmatchmaking = false\n'
+     'max_rollouts_per_version = 2\n', "sends fewer trajectories per version"),
+    ('[evaluator]\nmax_episodes_per_cell = -1\n', "max_episodes_per_cell must be >= 0"),
 ])
 def test_a_wrong_key_or_value_is_refused_with_its_path(tmp_path, body, message):
     path = tmp_path / "p.toml"

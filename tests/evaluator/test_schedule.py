@@ -50,3 +50,13 @@ def test_fewest_games_mode_ignores_ratings():
 def test_a_bad_mode_is_refused():
     with pytest.raises(ValueError, match="cell_choice"):
         choose_cells(np.zeros((1, 1)), 1, 1, cell_choice="random")
+
+
+def test_full_cells_are_never_chosen_and_a_full_matrix_chooses_nothing():
+    games = np.array([[64, 32], [64, 64]])
+    assert choose_cells(games, cells=4, episodes_per_cell=16, max_games=64, cell_choice="fewest_games") == [(0, 1)]
+    assert choose_cells(games, cells=4, episodes_per_cell=16, max_games=32) == []
+    assert len(choose_cells(games, cells=4, episodes_per_cell=16, max_games=0)) == 4  # no cap
+    # A new checkpoint's row is empty, so it is played first whatever the cap.
+    grown = np.vstack([games, np.zeros((1, 2), int)])
+    assert sorted(choose_cells(grown, cells=4, episodes_per_cell=16, max_games=32)) == [(2, 0), (2, 1)]

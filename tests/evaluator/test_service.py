@@ -103,6 +103,20 @@ def test_two_rounds_fill_the_2x2_matrix_and_rate_every_checkpoint(league):
     assert recorded[0]["recording"].startswith(str(tmp / "recordings"))
 
 
+def test_a_full_matrix_is_not_replayed_until_a_new_checkpoint_arrives(league):
+    from services.evaluator.service import Evaluator, load_evaluator_file
+
+    service, _, client, ids, tmp = league
+    before = client.matrix(source="evaluation")["cells"]
+    assert before and all(c[-1] == 2 for c in before)  # the test above filled every cell with 2 episodes
+    evaluator = Evaluator(load_evaluator_file(service.profile, {"evaluator.max_episodes_per_cell": 2,
+                                                                "evaluator.state_dir": str(tmp / "full")}))
+    assert evaluator.play_round(client) is None and evaluator.play_round(client) is None
+    assert evaluator.counters["idle_full_matrix"] == 2 and evaluator.counters["rounds"] == 0
+    assert evaluator.runner is None  # nothing to play: not even compiled
+    assert client.matrix(source="evaluation")["cells"] == before
+
+
 def test_matchmaking_answers_survives_garbage_and_a_restart_resumes_the_round(league):
     service, session, client, ids, tmp = league
     log = open(tmp / "evaluator.log", "ab")

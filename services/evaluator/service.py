@@ -58,8 +58,12 @@ class EvaluatorConfig:
     max_episodes_per_cell: int = 0
     """A cell with this many episodes is full (0: never): once every cell is full the evaluator
     waits for new checkpoints instead of replaying full cells, leaving the card to the actors."""
-    deterministic: bool = True
-    """Mean actions (true) or actions sampled from the policies (false)."""
+    deterministic: bool = False
+    """Mean actions (true) or actions sampled from the policies, as they train and as
+    benchmarks/checkpoint_outcomes.py plays them (false; the seeds are recorded). With the action
+    std capped at 1.2 and actions clipped, the mean action is not how a policy plays: the first
+    league's predator checkpoint 500 caught 5 of 64 prey with mean actions, while its sampled
+    training episodes ended in a catch 62% of the time (RESULTS.md, issue 26, 2026-12-22)."""
     spread: int = 4
     """How many of the other role's checkpoints a new checkpoint plays first."""
     cell_choice: str = "uncertainty"

@@ -246,6 +246,23 @@ class LeagueStore:
             )
         return {"snapshot": snapshot, "rows": len(parsed)}
 
+    def forget_source(self, run: str, source: str) -> dict[str, int]:
+        """Deletes every result of one source (`evaluation` or `training`) with its matrix cells
+        and checkpoint totals, and, for `evaluation`, the ratings computed from them. Offline
+        maintenance, not a league operation: for a league whose evaluation setting changed
+        mid-run, so that the evaluator plays its matrix again under the new one. The
+        checkpoints and their blobs stay."""
+        if source not in SOURCES:
+            raise RequestError(f"source must be one of {SOURCES}, got {source!r}")
+        deleted = {}
+        with self.request():
+            for table in ("results", "matrix_cells", "checkpoint_totals"):
+                deleted[table] = self.db.execute(f"DELETE FROM {table} WHERE run = ? AND source = ?",
+                                                 (run, source)).rowcount
+            if source == "evaluation":
+                deleted["ratings"] = self.db.execute("DELETE FROM ratings WHERE run = ?", (run,)).rowcount
+        return deleted
+
     # --- reads ---
 
     def apply(self, op: str, run: str, body: dict[str, Any], blob_chunk_bytes: int = 4 * 1024 * 1024):

@@ -4,8 +4,10 @@ and benchmarks/league_chunk.sh receive gathers them again, refusing an incomplet
 anything starts."""
 
 import hashlib
+import json
 import os
 import subprocess
+import sys
 import tarfile
 
 from tests.league_db.conftest import ROOT
@@ -127,5 +129,48 @@ def test_the_league_runs_with_its_overrides_and_refuses_other_ones_in_a_later_ch
                            capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert again.returncode == 1 and "was started with LEAGUE_SET" in again.stderr
     assert not record.exists()  # nothing started
-    same = subprocess.run([*chunk, str(out), "5"], env=env, capture_output=True, text=True, cwd=ROOT, timeout=60)
+    same = subprocess.run([*chunk, str(out), "5"], env={**env, "END_BY": "1797950000"}, capture_output=True,
+                          text=True, cwd=ROOT, timeout=60)
     assert same.returncode == 0 and record.exists(), same.stderr
+    argv = record.read_text().split("\n")
+    assert argv[argv.index("--end-by") + 1] == "1797950000"  # the call's limit bounds the chunk
+
+
+def test_a_returned_state_forgets_its_evaluation_games_and_packs_again(tmp_path):
+    from services.league_db.store import LeagueStore
+
+    state = tmp_path / "state"
+    (state / "run" / "evaluator").mkdir(parents=True)
+    store = LeagueStore(f"sqlite:///{state / 'league.sqlite'}", str(state / "blobs"))
+    ids = [store.register_checkpoint("deploy-gpu", {"role": r, "learner_step": 1, "env_steps": 1,
+                                                    "blob": r.encode() * 50})["id"] for r in ("predator", "prey")]
+    row = {"predator_ckpt": ids[0], "prey_ckpt": ids[1], "caught": 1, "safe_zone": 0, "timeout": 0, "pred_fell": 0,
+           "prey_fell": 0, "episodes": 1, "sim_version": "t", "seeds": [0]}
+    store.report_results("deploy-gpu", {"results": [dict(row, result_id="t", source="training"),
+                                                    dict(row, result_id="e", source="evaluation")]})
+    store.close()
+    (state / "run" / "evaluator" / "state.json").write_text(json.dumps({"round": 7, "elo": {ids[0]: 1200.0}}))
+    returned = tmp_path / "returned"
+    returned.mkdir()
+    with tarfile.open(returned / "league.tar", "w") as tar:
+        tar.add(state, arcname=".")
+    (returned / "league.tar").rename(returned / "league.tar.part00")
+    manifest(returned, ["league.tar.part00"])
+
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks/league_forget.py"), str(returned), str(out)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["deleted"]["deploy-gpu"]["results"] == 1
+    check = subprocess.run(["sha256sum", "--quiet", "-c", "league.sha256"], cwd=out, capture_output=True)
+    assert check.returncode == 0
+    again = tmp_path / "again"
+    with tarfile.open(out / "league.tar.part00") as tar:
+        tar.extractall(again, filter="tar")
+    store = LeagueStore(f"sqlite:///{again / 'league.sqlite'}", str(again / "blobs"), read_only=True)
+    assert [c["result_id"] for c in store.matches("deploy-gpu")] == ["t"]
+    store.close()
+    assert json.loads((again / "run" / "evaluator" / "state.json").read_text()) == {"round": 7, "elo": {}}
+    refused = subprocess.run([sys.executable, str(ROOT / "benchmarks/league_forget.py"), str(returned), str(out)],
+                             capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert refused.returncode == 2 and "is not empty" in refused.stderr

@@ -35,6 +35,7 @@ cells_per_round = 2
 episodes_per_cell = 2
 spread = 2
 steps_per_check = 25
+deterministic = true  # untrained policies' sampled actions fall: mean actions leave decided games to rate
 state_dir = "{tmp}/evaluator"
 metrics_path = "{tmp}/evaluator/metrics.jsonl"
 tensorboard_dir = "{tmp}/tensorboard/evaluator"

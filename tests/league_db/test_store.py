@@ -65,6 +65,24 @@ def test_ratings_snapshots_feed_standings(store):
     assert row["rating"] == 0.5 and row["nash_weight"] == 1.0
 
 
+def test_forgetting_the_evaluation_games_keeps_training_and_checkpoints(store):
+    pred, prey = register(store, "predator", 1)["id"], register(store, "prey", 1)["id"]
+    evaluation = [dict(result(f"e{i}", pred, prey, i), source="evaluation") for i in range(4)]
+    store.report_results("r", {"results": [result("t0", pred, prey, 1), *evaluation]})
+    store.write_ratings("r", {"ratings": [
+        {"checkpoint_id": pred, "rating": 0.5, "rating_se": 0.1, "elo": 1210.0, "nash_weight": 1.0}]})
+    assert store.forget_source("r", "evaluation") == {"results": 4, "matrix_cells": 1, "checkpoint_totals": 2,
+                                                       "ratings": 1}
+    assert store.matrix("r", source="evaluation")["cells"] == []
+    assert store.matrix("r", source="training")["cells"] == [[pred, prey, 1, 0, 1, 0, 0, 2]]
+    assert store.standings("r", role="predator")[0]["rating"] is None
+    assert len(store.list_checkpoints("r")) == 2
+    # The evaluator's next games are new results again, not duplicates of the forgotten ones.
+    assert store.report_results("r", {"results": evaluation[:1]}) == {"accepted": 1, "duplicates": 0}
+    with pytest.raises(RequestError, match="source must be one of"):
+        store.forget_source("r", "everything")
+
+
 def test_every_league_op_goes_through_one_dispatch(store):
     pred = store.apply("register_checkpoint", "r", {"role": "predator", "learner_step": 1, "env_steps": 10,
                                                     "blob": b"p1"})

@@ -18,7 +18,7 @@ def check(target, *extra):
                           capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("name", ["local", "gpu", "multigpu", "cluster"])
+@pytest.mark.parametrize("name", ["local", "gpu", "multigpu", "cluster", str(ROOT / "benchmarks/league_rehearsal_cpu.toml")])
 def test_every_shipped_profile_validates(name):
     done = check(name)
     assert done.returncode == 0, done.stderr

@@ -10,6 +10,11 @@
 #   f            four arms against the capped default, SEEDS default 0;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
+#   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
+#                defaults) and batch: run it with NUM_ENVS=8192 (2 x 4096 an update), alone on the
+#                card, and continue it with KEEP_STATE / RESUME_FROM up to the league's env-steps
+#                (MAX_ITERATIONS = env-steps / (8192 x 32)).
+# NUM_ENVS: envs per run (default 2048).
 # MAX_ITERATIONS: another call's common iteration, so that calls compare at equal iterations.
 # OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs (no checkpoints).
 # To continue runs in a later call (game_ab.py --resume; the same set, seeds and arms):
@@ -90,6 +95,7 @@ set_f=(--arm uncapped ppo.max_action_std=inf
        --arm std_cap_1.0 ppo.max_action_std=1.0
        --arm capped_entropy_0.003 ppo.entropy_coef=0.003
        --arm capped_isaaclab_motor $motor)
+set_league_baseline=(--arm same_era)
 uncapped=(ppo.max_action_std=inf)
 case $set_name in
   quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
@@ -98,10 +104,11 @@ case $set_name in
   d) arms=("${set_d[@]}") seeds=${seeds:-0} ;;
   e) arms=("${set_e[@]}") seeds=${seeds:-0} ;;
   f) arms=("${set_f[@]}") seeds=${seeds:-0} uncapped=() ;;
+  league_baseline) arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=
@@ -128,7 +135,7 @@ elif [[ -n ${RESUME:-} ]]; then
 fi
 # shellcheck disable=SC2086
 python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-reserve-s "${EVAL_RESERVE_S:-130}" \
-  --num-envs 2048 --seeds $seeds --mps "${resume[@]}" \
+  --num-envs "${NUM_ENVS:-2048}" --seeds $seeds --mps "${resume[@]}" \
   --max-iterations "$iterations" --common env.random_episode_start=true "${uncapped[@]}" "${arms[@]}" \
   --pack "$out/ab_$tag.tar.gz"
 rc=$?

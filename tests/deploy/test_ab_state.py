@@ -134,5 +134,13 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     assert argv[argv.index("--common") + 1:argv.index("--arm")] == ["env.random_episode_start=true"]
     assert [argv[i + 1:i + 3] for i, a in enumerate(argv) if a == "--arm"] == [
         ["uncapped", "ppo.max_action_std=inf"], ["std_cap_1.0", "ppo.max_action_std=1.0"]]
+    # The league's same-era baseline: one run in the league's game (the capped default) and batch.
+    run = bash(script, "league_baseline", out, 300, 1500, cwd=ROOT,
+               env={k: v for k, v in dict(env, NUM_ENVS="8192").items() if k not in ("KEEP_STATE", "RESUME", "ONLY")})
+    assert run.returncode == 0, run.stderr + run.stdout
+    argv = record.read_text().split("\n")
+    assert argv[argv.index("--common") + 1:argv.index("--arm")] == ["env.random_episode_start=true"]  # capped
+    assert argv[argv.index("--arm") + 1] == "same_era" and argv[argv.index("--num-envs") + 1] == "8192"
+    assert argv[argv.index("--max-iterations") + 1] == "1500" and argv[argv.index("--seeds") + 1] == "0"
     run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
     assert run.returncode == 2 and "names no arm" in run.stderr

@@ -3,6 +3,7 @@
 # `WHEELS=.whl_league bash benchmarks/gpu_session.sh` (python3 benchmarks/gpu_wheels.py league):
 #   [PROFILE=gpu] [CHECKPOINT_EVERY=250] [LEAGUE_SET="SECTION.KEY=VALUE ..."] [END_BY=EPOCH_S] bash benchmarks/league_chunk.sh OUT_DIR SECONDS [SEED_DIR]
 #   bash benchmarks/league_chunk.sh receive CARRIED_DIR
+#   bash benchmarks/league_chunk.sh pack STATE_DIR OUT_DIR      (an unpacked state, packed to travel)
 # The whole stack of the profile runs for SECONDS after its warm-up (benchmarks/deploy_gpu.py
 # --state), then goes down. Its state (league database and blobs, the learners' latest
 # checkpoints, metrics and TensorBoard events, the evaluator's state, the newest recording, log
@@ -24,6 +25,29 @@
 # kept in the state: a later chunk with other overrides is refused, so one hour is one setting.
 set -uo pipefail
 state=${LEAGUE_STATE:-/tmp/league_state} inbox=${LEAGUE_INBOX:-/tmp/league_in}  # (tests point these elsewhere)
+pack_state() {  # STATE_DIR OUT_DIR: what travels, as OUT_DIR/league.tar.partNN and league.sha256
+  local from=$1 to=$2 d f parts
+  # Each learner's newest checkpoint (the league keeps every blob), the newest recording, the
+  # last 200 lines of each log.
+  for d in "$from"/run/learner_*; do
+    ls "$d"/step-*.ckpt 2>/dev/null | sort | head -n -1 | while read -r f; do rm -f "$f" "$f.sha256"; done
+  done
+  ls "$from"/run/recordings/*.mcap 2>/dev/null | sort | head -n -1 | xargs -r rm -f
+  for f in "$from"/run/logs/*.log; do [[ -f $f ]] && tail -n 200 "$f" > "$f.tail" && mv "$f.tail" "$f"; done
+  rm -rf "$from"/run/mps
+  tar -cf - -C "$from" . | split -b 15M -d - "$to/league.tar.part"
+  (cd "$to" && sha256sum league.tar.part* > league.sha256)
+  parts=$(ls "$to"/league.tar.part* | wc -l)
+  if (( parts > 6 )); then
+    echo "WARNING: the state is $parts parts of 15 MiB, more than one call brings back beside chunk.json" \
+         "and league.sha256 (6): raise CHECKPOINT_EVERY" >&2
+  fi
+}
+if [[ ${1:-} == pack ]]; then  # an unpacked state, packed again (benchmarks/league_forget.py)
+  from=${2:?pack STATE_DIR OUT_DIR} to=${3:?pack STATE_DIR OUT_DIR}
+  mkdir -p "$to" && pack_state "$from" "$to"
+  exit
+fi
 if [[ ${1:-} == receive ]]; then
   carried=${2:?receive CARRIED_DIR}
   shopt -s nullglob
@@ -60,19 +84,5 @@ for kv in $settings; do sets+=(--set "$kv"); done
 python3 benchmarks/deploy_gpu.py --profile "${PROFILE:-gpu}" --seconds "$seconds" --warmup-timeout 300 \
   --set "learner.checkpoint_every=${CHECKPOINT_EVERY:-250}" "${sets[@]}" --state "$state" > "$out/chunk.json"
 echo "deploy_gpu exit $?"
-# What travels: each learner's newest checkpoint (the league keeps every blob), the newest
-# recording, the last 200 lines of each log.
-for d in "$state"/run/learner_*; do
-  ls "$d"/step-*.ckpt 2>/dev/null | sort | head -n -1 | while read -r f; do rm -f "$f" "$f.sha256"; done
-done
-ls "$state"/run/recordings/*.mcap 2>/dev/null | sort | head -n -1 | xargs -r rm -f
-for f in "$state"/run/logs/*.log; do [[ -f $f ]] && tail -n 200 "$f" > "$f.tail" && mv "$f.tail" "$f"; done
-rm -rf "$state"/run/mps
-tar -cf - -C "$state" . | split -b 15M -d - "$out/league.tar.part"
-(cd "$out" && sha256sum league.tar.part* > league.sha256)
-parts=$(ls "$out"/league.tar.part* | wc -l)
-if (( parts > 6 )); then
-  echo "WARNING: the state is $parts parts of 15 MiB, more than one call brings back beside chunk.json" \
-       "and league.sha256 (6): raise CHECKPOINT_EVERY" >&2
-fi
+pack_state "$state" "$out"
 du -sh "$state"; ls -la "$out"; tail -c 1500 "$out/chunk.json"

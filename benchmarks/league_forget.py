@@ -5,8 +5,8 @@
 RETURNED_DIR holds a chunk's league.tar.partNN and league.sha256 (benchmarks/league_chunk.sh).
 The state is unpacked, `LeagueStore.forget_source` deletes that source's results, matrix cells,
 totals (and, for evaluation, the ratings), the evaluator's Elo is reset (its round counter stays,
-so new result ids never meet old ones), and the state is packed again into OUT_DIR the way
-league_chunk.sh packs it; then `benchmarks/league_carry.sh OUT_DIR` lays it out for the card.
+so new result ids never meet old ones), and `league_chunk.sh pack` packs the state again into
+OUT_DIR; then `benchmarks/league_carry.sh OUT_DIR` lays it out for the card.
 For a league whose evaluation setting changed mid-run: on 2026-12-22 the evaluator's mean
 actions (deterministic) turned out not to be how the std-capped policies play, so the games of
 chunks 2-3 were forgotten and are played again, sampled (RESULTS.md, issue 26).
@@ -15,42 +15,26 @@ chunks 2-3 were forgotten and are played again, sampled (RESULTS.md, issue 26).
 from __future__ import annotations
 
 import argparse
-import hashlib
-import io
 import json
 import pathlib
+import subprocess
 import sys
-import tarfile
 import tempfile
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-PART_BYTES = 15 * 1024 * 1024  # league_chunk.sh's `split -b 15M`
 
-
-def read_parts(folder: pathlib.Path) -> bytes:
-    manifest = (folder / "league.sha256").read_text().split("\n")
-    data = io.BytesIO()
-    for line in filter(None, manifest):
-        digest, name = line.split(maxsplit=1)
-        part = (folder / name.strip()).read_bytes()
-        if hashlib.sha256(part).hexdigest() != digest:
-            raise SystemExit(f"{folder / name}: does not match league.sha256")
-        data.write(part)
-    return data.getvalue()
-
-
-def write_parts(data: bytes, out: pathlib.Path) -> list[str]:
-    out.mkdir(parents=True, exist_ok=True)
-    lines = []
-    for k in range(0, max(len(data), 1), PART_BYTES):
-        name = f"league.tar.part{k // PART_BYTES:02d}"
-        chunk = data[k:k + PART_BYTES]
-        (out / name).write_bytes(chunk)
-        lines.append(f"{hashlib.sha256(chunk).hexdigest()}  {name}\n")
-    (out / "league.sha256").write_text("".join(lines))
-    return [line.split()[1] for line in lines]
+def unpack(returned: pathlib.Path, state: pathlib.Path) -> None:
+    """Every part league.sha256 names, unchanged, into `state` (as league_chunk.sh resumes one)."""
+    check = subprocess.run(["sha256sum", "--quiet", "-c", "league.sha256"], cwd=returned, capture_output=True,
+                           text=True)
+    if check.returncode != 0:
+        raise SystemExit(f"{returned}: the parts do not match league.sha256\n{check.stdout}{check.stderr}")
+    names = [line.split(maxsplit=1)[1].strip() for line in (returned / "league.sha256").read_text().splitlines()
+             if line.strip()]
+    data = b"".join((returned / name).read_bytes() for name in sorted(names))
+    subprocess.run(["tar", "-xf", "-", "-C", str(state)], input=data, check=True)
 
 
 def main(argv=None) -> int:
@@ -66,8 +50,7 @@ def main(argv=None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="league-forget-") as tmp:
         state = pathlib.Path(tmp)
-        with tarfile.open(fileobj=io.BytesIO(read_parts(args.returned))) as tar:
-            tar.extractall(state, filter="tar")
+        unpack(args.returned, state)
         store = LeagueStore(f"sqlite:///{state / 'league.sqlite'}", str(state / "blobs"))
         try:  # every run in the file (deploy_gpu.py names its run deploy-gpu, whatever the profile says)
             runs = [r[0] for r in store.db.query("SELECT run FROM runs")]
@@ -78,10 +61,9 @@ def main(argv=None) -> int:
         if args.source == "evaluation" and evaluator_state.is_file():
             saved = json.loads(evaluator_state.read_text())
             evaluator_state.write_text(json.dumps({**saved, "elo": {}}, sort_keys=True))
-        packed = io.BytesIO()
-        with tarfile.open(fileobj=packed, mode="w") as tar:
-            tar.add(state, arcname=".")
-        names = write_parts(packed.getvalue(), args.out)
+        subprocess.run(["bash", str(ROOT / "benchmarks/league_chunk.sh"), "pack", str(state), str(args.out)],
+                       check=True)
+    names = sorted(p.name for p in args.out.glob("league.tar.part*"))
     print(json.dumps({"deleted": deleted, "parts": names, "out": str(args.out)}, indent=1))
     return 0
 

@@ -6,11 +6,13 @@ service run's.
 
 A service run's rows are its predator learner's (the rollouts it learned from, its PPO
 metrics), each joined with the prey learner's `prey/...` metrics and the evaluator's Nash value
-nearest in time.
+nearest in time. Where the learners logged them, three more prey-win columns keep the opponents
+apart: the same-era games (both learners' live params), the predator's games against league
+preys, and the prey's against league predators (`prey/vs_league/...`, from the prey learner).
 
 Each row pools the logged rows since the previous one. The two rates are over the pooled
-episodes (falls over all ended episodes; the same-era prey win rate over the decided ones,
-falls excluded), so a logged row that holds a burst of lanes timing out together weighs by its
+episodes (falls over all ended episodes; the prey win rate over the decided ones, falls
+excluded), so a logged row that holds a burst of lanes timing out together weighs by its
 episodes, not as one rate among many; the other columns average the rows. Columns: those two
 rates, both roles' planar speeds, the curriculum's level cap and difficulty, the share of
 decided episodes that ended in the safe zone, for vision runs the prey estimator's
@@ -33,6 +35,9 @@ from sim.outcome import DECIDED, FALLS, PREY_WINS  # noqa: E402
 COLUMNS = (
     ("locomotion failure", "locomotion_failure_rate", "{:.3f}"),
     ("prey win", "prey_win_rate", "{:.2f}"),
+    ("prey win, same-era games", "vs_same_era/prey_win_rate", "{:.2f}"),
+    ("prey win, predator vs league", "vs_league/prey_win_rate", "{:.2f}"),
+    ("prey win, prey vs league", "prey/vs_league/prey_win_rate", "{:.2f}"),
     ("predator m/s", "planar_speed/predator", "{:.2f}"),
     ("prey m/s", "planar_speed/prey", "{:.2f}"),
     ("level", "curriculum/level", "{:.0f}"),
@@ -78,22 +83,29 @@ def load_run(path: str | pathlib.Path) -> list[dict]:
         other = _nearest(prey, r.get("time", 0.0))
         if other is not None:
             r.update({k: v for k, v in other.items() if k.startswith("prey/")})
+            r.update({f"prey/{k}": v for k, v in other.items() if k.startswith("vs_league/")})
         latest = _nearest(rounds, r.get("time", 0.0))
         if latest is not None and "nash_value" in latest:
             r["nash_value"] = latest["nash_value"]
     return rows
 
 
-def _count(rows, outcomes):
-    return sum(r.get(f"episodes/{o.name.lower()}", 0.0) for r in rows for o in outcomes)
+def _count(rows, outcomes, prefix=""):
+    return sum(r.get(f"{prefix}episodes/{o.name.lower()}", 0.0) for r in rows for o in outcomes)
+
+
+POOLED = ("locomotion_failure_rate", "prey_win_rate")
 
 
 def _pooled(rows, key):
-    """A headline rate over the episodes of all `rows` (None where they hold none)."""
-    if key == "locomotion_failure_rate":
-        num, den = _count(rows, FALLS), _count(rows, FALLS + DECIDED)
+    """A headline rate over the episodes of all `rows` (None where they hold none); a service
+    learner's `vs_<group>/` rate over that opponent group's episodes."""
+    head, _, rate = key.rpartition("/")
+    prefix = f"{head}/" if head else ""
+    if rate == "locomotion_failure_rate":
+        num, den = _count(rows, FALLS, prefix), _count(rows, FALLS + DECIDED, prefix)
     else:
-        num, den = _count(rows, PREY_WINS), _count(rows, DECIDED)
+        num, den = _count(rows, PREY_WINS, prefix), _count(rows, DECIDED, prefix)
     return num / den if den else None
 
 
@@ -133,7 +145,7 @@ def table(rows: list[dict], count: int = 12) -> str:
         for _, key, fmt in cols:
             if key.startswith("curriculum/"):
                 v = last[key]
-            elif key in ("locomotion_failure_rate", "prey_win_rate"):
+            elif key.rpartition("/")[2] in POOLED:
                 v = _pooled(window, key)
             else:
                 v = _mean(window, key)

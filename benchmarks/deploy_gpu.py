@@ -100,9 +100,12 @@ def main():
                                 ("evaluator", "tensorboard_dir", "run/tensorboard/evaluator"),
                                 ("evaluator", "recordings_dir", "run/recordings")):
         mapping.setdefault(section, {})[key] = str(tmp / value)
+    run = "deploy-gpu"
+    # The run's name in the profile too, so that the state's own profile.toml reads its league:
+    # `pounce league standings --config STATE/profile.toml`.
+    mapping.setdefault("run", {})["name"] = run
     profile = tmp / "profile.toml"
     profile.write_text(dump_toml(mapping))
-    run = "deploy-gpu"
     supervisor = [sys.executable, "-m", "deploy.supervisor"]
     up = subprocess.run([*supervisor, "up", "--profile", str(profile), "--run", run, "--detach"], cwd=ROOT,
                         capture_output=True, text=True, timeout=180)

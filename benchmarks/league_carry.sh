@@ -4,6 +4,9 @@
 # (64 MiB), the first beside the wheels, and print the calls that take them to one warm machine:
 #   bash benchmarks/league_carry.sh RETURNED_DIR [WHEELS_DIR]     (WHEELS_DIR default .whl_league)
 # Writes .league_carry_1/, .league_carry_2/, ... (git-ignored), replacing earlier ones.
+# Git-ignored folders go with a checkout: keep a returned state for the next session with
+# `bash benchmarks/keep_state.sh keep league RETURNED_DIR` (committed), and take it out of the
+# tree again before a device call with `keep_state.sh take league .gpu_runs/league_kept`.
 set -euo pipefail
 from=${1:?RETURNED_DIR} wheels=${2:-.whl_league}
 limit=$((64 * 1024 * 1024))

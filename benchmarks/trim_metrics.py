@@ -17,14 +17,20 @@ KEEP = (
     "predator/estimator/loss", "prey/estimator/loss",
     "predator/estimator/visibility_accuracy", "prey/estimator/visibility_accuracy",
     "predator/estimator/position_mse", "prey/estimator/position_mse",
+    # a service learner's: its param version, policy lag and rollouts pooled per line
+    "update_step", "version", "policy_lag/median", "policy_lag/max", "rollouts", "dropped_stale",
 )
+# ... and its per-opponent columns, whole (outcome counts, rates, speeds, rollouts: a dozen each)
+KEEP_PREFIXES = ("vs_same_era/", "vs_league/")
 
 
 def main(src, dst):
     with open(src) as f, open(dst, "w") as out:
         for line in f:
             row = json.loads(line)
-            out.write(json.dumps({k: row[k] for k in KEEP if k in row}) + "\n")
+            kept = {k: row[k] for k in KEEP if k in row}
+            kept.update({k: v for k, v in row.items() if k.startswith(KEEP_PREFIXES)})
+            out.write(json.dumps(kept) + "\n")
 
 
 if __name__ == "__main__":

@@ -63,7 +63,8 @@ class LearnerServiceConfig:
     metrics_path: str = "runs/{run}/learner_{role}/metrics.jsonl"
     """One line per `log_every` updates: the fused trainer's metrics for this role (its PPO
     losses, action std, the pooled outcomes, speeds and reward-term means of the rollouts it
-    learned from, policy lag, learned env-steps/s)."""
+    learned from, policy lag, learned env-steps/s), and the outcomes and speeds again per
+    opponent group: `vs_same_era/...` and `vs_league/...` (`UpdateLog`)."""
     tensorboard_dir: str | None = "runs/{run}/tensorboard/learner_{role}"
     """The same scalars as TensorBoard events (unset: none)."""
     log_every: int = 1
@@ -250,8 +251,9 @@ class Learner:
     # --- messages ---
 
     def decode(self, key: str, payload: bytes):
-        """A trajectory message -> ((CompactTrajectory, VisionCompact | None), behaviour version),
-        or None when it is rejected (counted by kind). Runs on the decoder thread (serve)."""
+        """A trajectory message -> ((CompactTrajectory, VisionCompact | None, rollout stats,
+        opponent group), behaviour version), or None when it is rejected (counted by kind). Runs
+        on the decoder thread (serve)."""
         try:
             msg = wire.decode(payload, expect_kind="trajectory")
             if msg.role != self.role:
@@ -269,7 +271,7 @@ class Learner:
             self.rejected("bad_shape", str(err))
             return None
         self._note_terrain(msg)
-        return (c, v, self._rollout_stats(msg)), msg.param_version
+        return (c, v, self._rollout_stats(msg), opponent_group(msg.meta)), msg.param_version
 
     def _lag(self, param_version: int, version: int) -> int | None:
         """-> how many versions `param_version` is behind `version`, or None (counted as stale)
@@ -418,7 +420,8 @@ class Learner:
                 self._publish_update(state.ppo, served, league, publish)
                 m = jax.device_get(metrics)  # scalars; the params are already on the host
                 self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
-                curves.add(self.metrics, [trajectory[2] for trajectory, _ in ready.items], self.batch_lags, steps)
+                curves.add(self.metrics, [trajectory[2] for trajectory, _ in ready.items], self.batch_lags, steps,
+                           groups=[trajectory[3] for trajectory, _ in ready.items])
                 if self.counters["updates"] % self.cfg.log_every == 0:
                     curves.write(int(state.ppo.update_step), served.version, served.env_steps, self.counters)
                 if self.counters["updates"] % 10 == 1:
@@ -495,10 +498,24 @@ class Learner:
                     continue
 
 
+def opponent_group(meta: dict) -> str:
+    """Whom a trajectory's rollout was played against, from the actor's `assignment` meta:
+    `same_era` (the other learner's live params; also an actor that sends no assignment) or
+    `league` (a frozen checkpoint that matchmaking drew: pfsp, nash, ...)."""
+    return "same_era" if meta.get("assignment", "same_era") == "same_era" else "league"
+
+
+# What each opponent group's columns hold (`vs_<group>/...`): its outcome counts, pooled like the
+# headline's, and both roles' planar speeds. Learning rollouts against the league hide how the
+# live same-era game stands; these columns keep the two apart.
+GROUP_KEYS = ("episodes/", "planar_speed/")
+
+
 class UpdateLog:
     """A learner's curves: each line pools the updates since the last one (their PPO metrics
     averaged, under `<role>/`; the rollout statistics of their trajectories pooled as the fused
-    trainer pools its iterations, sim/stats.py), with the policy lag and learned env-steps/s."""
+    trainer pools its iterations, sim/stats.py), with the policy lag and learned env-steps/s.
+    The same pooling per opponent group gives the `vs_same_era/...` and `vs_league/...` columns."""
 
     def __init__(self, role: str, path: str, tensorboard_dir: str | None):
         self.role = role
@@ -509,25 +526,35 @@ class UpdateLog:
         self.start = time.perf_counter()
         self.updates, self.steps, self.ppo, self.lags = 0, 0, {}, []
         self.rollouts, self.pooled, self.skipped = 0, None, 0
+        self.by_group: dict[str, tuple[dict, int]] = {}
 
-    def add(self, ppo_metrics: dict[str, float], rollout_stats: list[dict[str, float]], lags: list[int], steps: int):
+    def add(self, ppo_metrics: dict[str, float], rollout_stats: list[dict[str, float]], lags: list[int], steps: int,
+            groups: list[str] | None = None):
+        """`groups`: each rollout's opponent group (`opponent_group`), beside `rollout_stats`."""
         self.updates += 1
         self.steps += steps
         self.lags.extend(lags)
         for k, v in ppo_metrics.items():
             self.ppo[k] = self.ppo.get(k, 0.0) + v
-        for st in rollout_stats:
+        for st, group in zip(rollout_stats, groups or ["same_era"] * len(rollout_stats)):
             if not st or (self.pooled is not None and st.keys() != self.pooled.keys()):
                 self.skipped += 1  # an actor without stats, or of another terrain: not pooled
                 continue
             self.pooled = window_sum(self.pooled, st)
             self.rollouts += 1
+            pooled, n = self.by_group.get(group, (None, 0))
+            self.by_group[group] = (window_sum(pooled, st), n + 1)
 
     def write(self, update_step: int, version: int, env_steps: int, counters: dict):
         if not self.updates:
             return
         elapsed = time.perf_counter() - self.start
         row = summarize(window_mean(self.pooled, self.rollouts)) if self.pooled is not None else {}
+        for group, (pooled, n) in sorted(self.by_group.items()):
+            part = summarize(window_mean(pooled, n))
+            row.update({f"vs_{group}/{k}": v for k, v in part.items()
+                        if k.startswith(GROUP_KEYS) or k in ("prey_win_rate", "locomotion_failure_rate")})
+            row[f"vs_{group}/rollouts"] = n
         row.update({f"{self.role}/{k}": v / self.updates for k, v in self.ppo.items()})
         lags = sorted(self.lags)
         row.update({

@@ -171,6 +171,8 @@ def test_trajectories_reach_the_learners_and_new_params_come_back(stack):
                     f"reward/{role}/shaping/instinct", "episodes", "policy_lag/median", "env_steps_per_s"):
             assert key in row, (key, sorted(row))
         assert row["rollouts"] >= 1 and row["rollouts_without_stats"] == 0
+        # ... and the same pooled per opponent group (each rollout in exactly one).
+        assert row.get("vs_same_era/rollouts", 0) + row.get("vs_league/rollouts", 0) == row["rollouts"], row
         assert 0 <= row["policy_lag/median"] <= 8 and row["env_steps"] >= 4 * 8
         assert any(p.name.startswith("events.out.tfevents") for p in (stack.tmp / "tensorboard" / f"learner_{role}").iterdir())
 

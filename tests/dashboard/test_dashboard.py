@@ -188,7 +188,8 @@ def test_the_dashboard_follows_the_run_folders_curves(tmp_path):
     assert list(files.new_rows()) == []  # nothing written yet
     with MetricsLog(tmp_path / "learner_prey" / "metrics.jsonl") as log:
         log.write({"time": 1.0, "prey_win_rate": 0.4, "planar_speed/prey": 0.7, "prey/ppo/action_std": 1.1,
-                   "policy_lag/median": 1, "locomotion_failure_rate": float("nan")}, step=1)
+                   "policy_lag/median": 1, "locomotion_failure_rate": float("nan"),
+                   "vs_league/prey_win_rate": 0.3, "vs_league/episodes/caught": 7.0}, step=1)
     with open(tmp_path / "learner_prey" / "metrics.jsonl", "a") as f:
         f.write('{"time": 2.0, "prey_win')  # a line still being written
     (evaluator := tmp_path / "evaluator").mkdir()
@@ -197,6 +198,7 @@ def test_the_dashboard_follows_the_run_folders_curves(tmp_path):
     assert [source for source, _ in rows] == ["learner_prey", "evaluator"]
     points = curve_points(*rows[0])
     assert points == {"curves/game/prey/prey_win_rate": 0.4, "curves/game/prey/planar_speed/prey": 0.7,
+                      "curves/game/prey/vs_league/prey_win_rate": 0.3,
                       "curves/ppo/prey/ppo/action_std": 1.1, "curves/ppo/prey/policy_lag": 1.0}  # NaN left out
     assert curve_points(*rows[1]) == {"curves/league/nash_value": 0.55, "curves/league/latest/prey/rating": 0.2}
     with open(tmp_path / "learner_prey" / "metrics.jsonl", "a") as f:

@@ -146,6 +146,9 @@ def test_rollout_stats_in_the_meta_reach_the_learners_curves_and_bad_ones_are_co
     bad = learner.decode("k", with_meta({"rollout_stats": {"planar_speed/prey": float("nan")}}, 2))
     assert bad[0][2] == {} and learner.rejected.snapshot() == {"bad_rollout_stats": 1}
     assert learner.decode("k", with_meta({}, 3))[0][2] == {}  # an actor that sends none
+    assert good[0][3] == "same_era"  # no assignment: the live opponent
+    assert learner.decode("k", with_meta({"assignment": "pfsp"}, 4))[0][3] == "league"
+    assert learner.decode("k", with_meta({"assignment": "same_era"}, 5))[0][3] == "same_era"
 
     log = UpdateLog("prey", str(tmp_path / "m" / "metrics.jsonl"), str(tmp_path / "tb"))
     log.add({"ppo/action_std": 1.0, "loss/value": 2.0}, [stats, {}], [1, 3], steps=12)
@@ -159,3 +162,26 @@ def test_rollout_stats_in_the_meta_reach_the_learners_curves_and_bad_ones_are_co
     assert row["policy_lag/median"] == 2 and row["policy_lag/max"] == 3
     assert row["rollouts"] == 2 and row["rollouts_without_stats"] == 1 and row["iteration"] == 7
     assert any(p.name.startswith("events.out.tfevents") for p in (tmp_path / "tb").iterdir())
+    assert row["vs_same_era/episodes/caught"] == 4.0 and row["vs_same_era/rollouts"] == 2  # no groups: same-era
+    assert not any(k.startswith("vs_league/") for k in row)
+
+
+def test_the_curves_keep_same_era_and_league_rollouts_apart(tmp_path):
+    def stats(caught, timeout, speed):
+        return {"episodes/caught": caught, "episodes/timeout": timeout, "episodes/safe_zone": 0.0,
+                "episodes/pred_fell": 0.0, "episodes/prey_fell": 1.0, "planar_speed/prey": speed,
+                "reward/prey/alive": 0.1}
+
+    log = UpdateLog("prey", str(tmp_path / "metrics.jsonl"), None)
+    log.add({"loss/value": 1.0}, [stats(1.0, 3.0, 2.0), stats(4.0, 0.0, 0.5)], [0, 0], steps=8,
+            groups=["same_era", "league"])
+    log.add({"loss/value": 1.0}, [stats(1.0, 1.0, 1.0)], [0], steps=4, groups=["league"])
+    log.write(update_step=2, version=2, env_steps=12, counters={})
+    log.close()
+    (row,) = read_jsonl(tmp_path / "metrics.jsonl")
+    assert row["prey_win_rate"] == 4 / 10 and row["rollouts"] == 3  # the headline pools both
+    assert row["vs_same_era/prey_win_rate"] == 3 / 4 and row["vs_same_era/rollouts"] == 1
+    assert row["vs_league/prey_win_rate"] == 1 / 6 and row["vs_league/rollouts"] == 2
+    assert row["vs_league/episodes/caught"] == 5.0 and row["vs_league/planar_speed/prey"] == 0.75
+    assert row["vs_league/locomotion_failure_rate"] == 2 / 8
+    assert "vs_league/reward/prey/alive" not in row  # outcomes and speeds only

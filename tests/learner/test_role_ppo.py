@@ -95,7 +95,7 @@ def test_the_learner_service_runs_its_roles_values(tmp_path):
     predator = Learner(load_learner_file(None, {**over, "learner.checkpoint_dir": str(tmp_path / "ckpt2")}), "predator")
     assert prey.ppo_cfg.max_action_std == 0.5 and predator.ppo_cfg.max_action_std == 1.2  # the default cap
     state, _ = prey.resume()
-    (c, v, _), _ = prey.decode("k", _payload(prey, 1))
+    (c, v, _, _), _ = prey.decode("k", _payload(prey, 1))
     new_state, metrics = prey.step(state, (c, v))
     assert np.isfinite(float(metrics["loss/value"]))
     np.testing.assert_allclose(std_of(new_state.ppo), 0.5, rtol=1e-5)

@@ -30,7 +30,7 @@ def test_a_vision_trajectory_travels_and_trains_the_estimator_on_the_learner(tmp
     file = load_learner_file(None, {**SHARED, "learner.max_truncated": 8, "ppo.minibatches": 2,
                                     "estimator.minibatches": 2, "learner.checkpoint_dir": str(tmp_path / "ckpt")})
     learner = Learner(file, "prey")
-    (c, v, stats), behaviour_version = learner.decode("k", payload)
+    (c, v, stats, _), behaviour_version = learner.decode("k", payload)
     assert stats == {}  # this message carries no rollout statistics
     assert behaviour_version == 1
     rebuilt, _, _ = compact.rebuild(learner.layout, c, v)

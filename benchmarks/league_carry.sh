@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Here, between device calls: lay out a league chunk's returned state (league.tar.partNN and
-# league.sha256, from benchmarks/league_chunk.sh) into folders that each fit one call's carry
-# (64 MiB), the first beside the wheels, and print the calls that take them to one warm machine:
+# league.sha256, from benchmarks/league_chunk.sh) into folders that each fit one call's 64 MiB
+# beside the working tree (which every call sends), the first beside the wheels too, and print
+# the calls that take them to one warm machine:
 #   bash benchmarks/league_carry.sh RETURNED_DIR [WHEELS_DIR]     (WHEELS_DIR default .whl_league)
 # Writes .league_carry_1/, .league_carry_2/, ... (git-ignored), replacing earlier ones.
 # Git-ignored folders go with a checkout: keep a returned state for the next session with
@@ -14,14 +15,20 @@ limit=$((64 * 1024 * 1024))
 (cd "$from" && sha256sum --quiet -c league.sha256) || { echo "$from: the parts do not match league.sha256" >&2; exit 1; }
 [[ -d $wheels ]] || { echo "no $wheels: python3 benchmarks/gpu_wheels.py league" >&2; exit 1; }
 rm -rf .league_carry_*
-used=$(du -cb "$wheels"/*.whl | tail -1 | cut -f1)
+# Every call also sends the working tree (tracked files, and untracked ones git does not ignore).
+tree=0
+if git rev-parse --is-inside-work-tree >/dev/null 2>&1; then
+  tree=$(git ls-files -z -c -o --exclude-standard | xargs -0 -r du -cb 2>/dev/null | tail -1 | cut -f1)
+  tree=${tree:-0}
+fi
+used=$(( $(du -cb "$wheels"/*.whl | tail -1 | cut -f1) + tree ))
 n=1
 mkdir -p .league_carry_1 && cp "$from/league.sha256" .league_carry_1/
 used=$((used + $(stat -c %s "$from/league.sha256")))
 for part in "$from"/league.tar.part*; do
   size=$(stat -c %s "$part")
   if (( used + size > limit )); then
-    n=$((n + 1)) used=0
+    n=$((n + 1)) used=$tree
     mkdir -p ".league_carry_$n"
   fi
   cp "$part" ".league_carry_$n/"

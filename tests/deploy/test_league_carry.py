@@ -53,6 +53,34 @@ def test_parts_are_laid_out_within_each_calls_carry_and_a_changed_part_is_refuse
     assert run.returncode == 1 and "do not match league.sha256" in run.stderr
 
 
+def test_the_working_tree_counts_against_each_calls_carry(tmp_path):
+    # Every call sends the checkout's tree too: 12 MiB of it leave the first call room for one
+    # 15 MiB part beside 30 MiB of wheels, where an empty tree leaves room for two.
+    returned, wheels = tmp_path / "returned", tmp_path / ".whl_league"
+    returned.mkdir(), wheels.mkdir()
+    with open(wheels / "fake-1.0-py3-none-any.whl", "wb") as f:
+        f.truncate(30 * MIB)
+    names = [f"league.tar.part{i:02d}" for i in range(4)]
+    for i, name in enumerate(names):
+        with open(returned / name, "wb") as f:
+            f.write(bytes([i]) * 4096)
+            f.truncate(15 * MIB)
+    manifest(returned, names)
+    with open(tmp_path / "tracked.bin", "wb") as f:
+        f.truncate(12 * MIB)
+    (tmp_path / ".gitignore").write_text(".whl_league/\n.league_carry_*/\nreturned/\n")
+    for cmd in (["git", "init", "-q"], ["git", "add", "tracked.bin", ".gitignore"]):
+        subprocess.run(cmd, cwd=tmp_path, check=True)
+    run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    laid = {p.name: sorted(q.name for q in p.iterdir()) for p in tmp_path.iterdir() if p.name.startswith(".league_carry_")}
+    assert laid == {".league_carry_1": ["league.sha256", names[0]], ".league_carry_2": names[1:]}, laid
+    for folder in laid:
+        size = sum(q.stat().st_size for q in (tmp_path / folder).iterdir()) + 12 * MIB
+        assert size + (30 * MIB if folder.endswith("_1") else 0) <= CARRY, (folder, size)
+
+
 def test_received_parts_resume_only_when_every_part_arrived(tmp_path):
     # A small real state, split as league_chunk.sh splits it.
     state_src = tmp_path / "state_src" / "run"

@@ -59,6 +59,9 @@ case ${1:-} in
     rm -rf "$dest" && copy_state "$from" "$dest"
     verified "$dest"
     rm -rf "$from"
+    if git rev-parse --is-inside-work-tree >/dev/null 2>&1 && ! git check-ignore -q "$dest"; then
+      echo "WARNING: $dest is not git-ignored, so it travels with every device call: move it" >&2
+    fi
     echo "$from -> $dest ($(du -sh "$dest" | cut -f1)), and out of the tree;" \
          "git checkout -- $from puts it back if no new state replaces it"
     ;;

@@ -78,3 +78,13 @@ def test_bad_names_and_folders_are_refused_clearly(tmp_path):
     assert run.returncode == 1 and "2 manifests" in run.stderr
     assert keep_state(tmp_path, "nonsense").returncode == 2
     assert not (tmp_path / KEPT / "league").exists()
+
+
+def test_taking_into_a_folder_that_would_travel_is_warned(tmp_path):
+    (tmp_path / ".gitignore").write_text(".gpu_runs/\n")
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
+    state = returned_state(tmp_path / ".gpu_runs" / "returned", [b"p" * 10])
+    for dest, warned in (("plain", True), (".gpu_runs/league", False)):
+        assert keep_state(tmp_path, "keep", "league", str(state)).returncode == 0
+        run = keep_state(tmp_path, "take", "league", dest)
+        assert run.returncode == 0 and ("is not git-ignored" in run.stderr) == warned, (dest, run.stderr)

@@ -43,9 +43,11 @@ def rate(hits: int, total: int) -> dict:
 
 
 def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, deterministic: bool,
-                        level: int = 0) -> dict:
+                        level: int = 0, first_lane: dict | None = None) -> dict:
     """`rounds` fresh resets of `env` (one episode per lane each, from step 0) with one policy per
-    role -> outcome counts, rates with intervals, mean length and each role's mean planar speed."""
+    role -> outcome counts, rates with intervals, mean length and each role's mean planar speed.
+    `first_lane`, a dict, gets the first round's first episode for a match recording (as the
+    evaluator records one): its qpos and scalars per step, outcome code, length and layout."""
     import jax
     import numpy as np
 
@@ -55,7 +57,8 @@ def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, d
 
     # The match runner plays `groups` param sets side by side (leading axis); here one pair.
     params = {role: jax.tree_util.tree_map(lambda x: x[None], params_by_role[role]) for role in ROLES}
-    run = jax.jit(make_match_runner(env, networks, groups=1, deterministic=deterministic))
+    run = jax.jit(make_match_runner(env, networks, groups=1, deterministic=deterministic,
+                                    record_lanes=int(first_lane is not None)))
     counts = {o.name.lower(): 0 for o in Outcome if o != Outcome.NONE}
     unfinished, lengths, speed_sums = 0, [], np.zeros(len(ROLES))
     key = jax.random.PRNGKey(seed)
@@ -65,6 +68,12 @@ def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, d
         state = env.reset(k_reset, level_cap=level, random_start=False)
         _, res = run(params, state, k_run)
         res = jax.device_get(res)
+        if first_lane is not None and r == 0:
+            length = int(res.length[0])
+            first_lane.update(qpos=np.asarray(res.qpos[:length, 0]), scalars=np.asarray(res.scalars[:length, 0]),
+                              outcome=int(res.outcome[0]), length=length,
+                              layout=jax.tree_util.tree_map(lambda x: np.asarray(x[0]),
+                                                            jax.device_get(state.info["layout"])))
         finished = np.asarray(res.finished)
         unfinished += int((~finished).sum())
         for o in Outcome:

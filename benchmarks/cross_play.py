@@ -10,7 +10,8 @@ trainer's `iter-*.<role>.ckpt`, or a league blob. The game (`[env]`) comes from 
 checkpoint metadata (a fused checkpoint's config, a learner's `env`), or from --config; the two
 checkpoints must carry the same `sim_version` (the game's settings), unless --allow-other-games.
 Writes the outcome counts and rates with 95% Wilson intervals (checkpoint_outcomes.py's format,
-plus both checkpoints' names and games).
+plus both checkpoints' names and games). --record FILE.mcap also writes the first episode as a
+replayable match, as the evaluator records one (`pounce replay FILE.mcap`, or Foxglove).
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ def main(argv=None):
     parser.add_argument("--allow-other-games", action="store_true",
                         help="play even when the checkpoints' sim_version differ")
     parser.add_argument("--json")
+    parser.add_argument("--record", metavar="FILE.mcap", help="the first episode as a replayable MCAP match")
     args = parser.parse_args(argv)
     if args.num_envs < 1 or args.rounds < 1:
         parser.error("--num-envs and --rounds must be at least 1")
@@ -89,10 +91,25 @@ def main(argv=None):
             params[role] = checkpoint.policy_params_from_blob(template, path.read_bytes())
         except checkpoint.CheckpointError as err:
             raise SystemExit(f"--{role} {path}: {err}") from None
-    played = play_whole_episodes(env, networks, params, args.rounds, args.seed, args.deterministic)
+    first = {} if args.record else None
+    played = play_whole_episodes(env, networks, params, args.rounds, args.seed, args.deterministic,
+                                 first_lane=first)
     result = {"predator": str(paths["predator"]), "prey": str(paths["prey"]), "sim_version": versions,
               "game": env.config.sim_version, "deterministic": args.deterministic, **played}
     report(f"{paths['predator'].name} vs {paths['prey'].name}", result)
+    if args.record:
+        from services.common import recording
+        from sim.outcome import NAMES
+
+        result["recording"] = str(recording.write_match(
+            args.record, env.mj_model, first["qpos"], first["scalars"], env.ctrl_dt_s,
+            {"run": "cross-play", "result_id": f"cross-play:{args.seed}:0", "predator_ckpt": paths["predator"].name,
+             "prey_ckpt": paths["prey"].name, "seeds": [args.seed, 0], "sim_version": env.config.sim_version,
+             "outcome": NAMES.get(first["outcome"], "none"), "episode_steps": first["length"],
+             "deterministic": args.deterministic, "terrain": section.terrain, "obs": section.obs,
+             "terrain_layout": recording.layout_json(first["layout"])}))
+        print(f"  recorded the first episode ({NAMES.get(first['outcome'], 'none')}, {first['length']} steps): "
+              f"{args.record}")
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(result, indent=1))
     return 0

@@ -54,12 +54,20 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     import cross_play
 
     ckpt = run_dir / "checkpoints"
-    out = tmp_path / "cross.json"
+    out, match = tmp_path / "cross.json", tmp_path / "match.mcap"
     cross_play.main(["--predator", str(ckpt / "iter-00000003.predator.ckpt"), "--prey",
-                     str(ckpt / "iter-00000001.prey.ckpt"), "--num-envs", "2", "--json", str(out)])
+                     str(ckpt / "iter-00000001.prey.ckpt"), "--num-envs", "2", "--json", str(out),
+                     "--record", str(match)])
     played = json.loads(out.read_text())
     assert played["episodes"] == 2 == sum(played["counts"].values()) and played["unfinished"] == 0
     assert len(set(played["sim_version"].values())) == 1 and "ci95" in played["locomotion_failure"]
+    # ... and its first episode as a replayable match, as the evaluator records one.
+    from services.common import recording
+
+    replay = recording.read_match(match)
+    meta = replay["metadata"]
+    assert played["recording"] == str(match) and meta["predator_ckpt"] == "iter-00000003.predator.ckpt"
+    assert len(replay["steps"]) == int(meta["episode_steps"]) > 0 and meta["outcome"] in played["counts"]
     # A prey of another game is refused (its sim_version differs).
     from services.common import checkpoint
 

@@ -31,20 +31,10 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from league_forget import unpack  # noqa: E402
 from trim_metrics import main as trim  # noqa: E402
 
+from services.common.metrics_log import read_jsonl  # noqa: E402
 from services.evaluator import ratings as rt  # noqa: E402
 from services.league_db.store import LeagueStore  # noqa: E402
-
-ROLES = ("predator", "prey")
-
-
-def _rows(path: pathlib.Path) -> list[dict]:
-    out = []
-    for line in path.read_text().splitlines() if path.is_file() else []:
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:  # a torn last line
-            continue
-    return out
+from sim.scene import ROLES  # noqa: E402
 
 
 def report(state: pathlib.Path, run: str | None = None) -> dict:
@@ -84,9 +74,10 @@ def report(state: pathlib.Path, run: str | None = None) -> dict:
                     "cells_played": int((episodes > 0).sum()), "evaluation_episodes": int(episodes.sum()),
                     "predator_mixture": {c: float(w) for c, w in zip(predators, eq.predator) if w > 1e-6},
                     "prey_mixture": {c: float(w) for c, w in zip(preys, eq.prey) if w > 1e-6}}
+    evaluator = state / "run" / "evaluator" / "metrics.jsonl"
     rounds = [{"round": r["round"], "time": r.get("time"), "nash_value": r["nash_value"],
                "predators": r.get("checkpoints/predator"), "preys": r.get("checkpoints/prey")}
-              for r in _rows(state / "run" / "evaluator" / "metrics.jsonl") if "nash_value" in r]
+              for r in (read_jsonl(evaluator) if evaluator.is_file() else []) if "nash_value" in r]
     final = {role: curves[role][-1]["checkpoint_id"] if curves[role] else None for role in ROLES}
     return {"run": run, "rating_snapshot": snapshot, "rating_curves": curves, "nash": nash,
             "nash_by_round": rounds, "final_pair": final, "evaluation_matrix": matrix}

@@ -21,7 +21,8 @@ def manifest(folder, names):
     (folder / "league.sha256").write_text("".join(lines))
 
 
-def test_parts_are_laid_out_within_each_calls_carry_and_a_changed_part_is_refused(tmp_path):
+def returned_parts(tmp_path):
+    """30 MiB of wheels and a returned state of four 15 MiB parts -> (returned, wheels, names)."""
     returned, wheels = tmp_path / "returned", tmp_path / ".whl_league"
     returned.mkdir(), wheels.mkdir()
     with open(wheels / "fake-1.0-py3-none-any.whl", "wb") as f:
@@ -32,6 +33,11 @@ def test_parts_are_laid_out_within_each_calls_carry_and_a_changed_part_is_refuse
             f.write(bytes([i]) * 4096)
             f.truncate(15 * MIB)
     manifest(returned, names)
+    return returned, wheels, names
+
+
+def test_parts_are_laid_out_within_each_calls_carry_and_a_changed_part_is_refused(tmp_path):
+    returned, wheels, names = returned_parts(tmp_path)
 
     run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
                          cwd=tmp_path, capture_output=True, text=True)
@@ -56,16 +62,7 @@ def test_parts_are_laid_out_within_each_calls_carry_and_a_changed_part_is_refuse
 def test_the_working_tree_counts_against_each_calls_carry(tmp_path):
     # Every call sends the checkout's tree too: 12 MiB of it leave the first call room for one
     # 15 MiB part beside 30 MiB of wheels, where an empty tree leaves room for two.
-    returned, wheels = tmp_path / "returned", tmp_path / ".whl_league"
-    returned.mkdir(), wheels.mkdir()
-    with open(wheels / "fake-1.0-py3-none-any.whl", "wb") as f:
-        f.truncate(30 * MIB)
-    names = [f"league.tar.part{i:02d}" for i in range(4)]
-    for i, name in enumerate(names):
-        with open(returned / name, "wb") as f:
-            f.write(bytes([i]) * 4096)
-            f.truncate(15 * MIB)
-    manifest(returned, names)
+    returned, wheels, names = returned_parts(tmp_path)
     with open(tmp_path / "tracked.bin", "wb") as f:
         f.truncate(12 * MIB)
     (tmp_path / ".gitignore").write_text(".whl_league/\n.league_carry_*/\nreturned/\n")

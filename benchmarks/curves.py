@@ -22,15 +22,14 @@ visibility accuracy, and both policies' mean action std (the actions are clipped
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import pathlib
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
+from services.common.metrics_log import read_jsonl  # noqa: E402
 from sim.outcome import DECIDED, FALLS, PREY_WINS  # noqa: E402
-
 
 COLUMNS = (
     ("locomotion failure", "locomotion_failure_rate", "{:.3f}"),
@@ -51,16 +50,6 @@ COLUMNS = (
 )
 
 
-def _read(path: pathlib.Path) -> list[dict]:
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:  # a torn last line
-            continue
-    return rows
-
-
 def _nearest(rows: list[dict], t: float) -> dict | None:
     return min(rows, key=lambda r: abs(r.get("time", 0.0) - t)) if rows else None
 
@@ -69,16 +58,16 @@ def load_run(path: str | pathlib.Path) -> list[dict]:
     """A metrics file, a fused run's folder or a service run's folder -> rows to tabulate."""
     path = pathlib.Path(path)
     if path.is_file():
-        return _read(path)
+        return read_jsonl(path)
     if (path / "metrics.jsonl").is_file():
-        return _read(path / "metrics.jsonl")
+        return read_jsonl(path / "metrics.jsonl")
     learners = {role: path / f"learner_{role}" / "metrics.jsonl" for role in ("predator", "prey")}
     if not learners["predator"].is_file():
         raise SystemExit(f"{path}: neither metrics.jsonl nor learner_predator/metrics.jsonl")
-    rows = _read(learners["predator"])
-    prey = _read(learners["prey"]) if learners["prey"].is_file() else []
+    rows = read_jsonl(learners["predator"])
+    prey = read_jsonl(learners["prey"]) if learners["prey"].is_file() else []
     evaluator = path / "evaluator" / "metrics.jsonl"
-    rounds = _read(evaluator) if evaluator.is_file() else []
+    rounds = read_jsonl(evaluator) if evaluator.is_file() else []
     for r in rows:
         other = _nearest(prey, r.get("time", 0.0))
         if other is not None:

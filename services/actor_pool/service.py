@@ -41,6 +41,8 @@ from typing import Any
 from services.actor_pool.pace import PaceThrottle
 from services.common.config import EnvSection, RunSection, command_overrides, load_sections
 from services.common.files import write_atomic
+from services.common.keys import LATEST
+from services.common.keys import SAME_ERA as SAME_ERA_KIND
 from services.common.progress import progress
 from services.common.zenoh_session import ZenohConfig
 from sim import outcome as outcomes
@@ -113,8 +115,8 @@ class Worker:
         from services.common.checkpoint import PolicyCache
         from services.common.plumbing import Rejections
         from sim import compact
-        from sim.networks import networks_for, policy_params
         from sim.curriculum import Curriculum
+        from sim.networks import networks_for, policy_params
         from sim.rollout import make_rollout, rollout_stats
         from sim.scene import ROLES
 
@@ -413,9 +415,6 @@ class Worker:
         }
 
 
-LATEST = "latest"
-
-
 @dataclasses.dataclass(frozen=True)
 class Assignment:
     """Who plays whom for the next rollouts: the learning roles, and a frozen league opponent."""
@@ -424,7 +423,7 @@ class Assignment:
     frozen_role: str = ""
     frozen_id: str = ""
     frozen_params: Any = None
-    kind: str = "same_era"
+    kind: str = SAME_ERA_KIND
 
 
 SAME_ERA = Assignment()

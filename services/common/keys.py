@@ -80,3 +80,9 @@ def status_any(run: str) -> str:
 def match(run: str, role: str) -> str:
     """The evaluator's matchmaking queryable for one learning role."""
     return f"{run_prefix(run)}/match/{_role(role)}"
+
+
+# A matchmaking reply's same-era assignment (evaluator -> actor -> trajectory meta -> learner):
+# the opponent is the other learner's current params, not a checkpoint id.
+LATEST = "latest"
+SAME_ERA = "same_era"

@@ -15,10 +15,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from services.common.keys import LATEST, SAME_ERA
 from services.evaluator.ratings import pfsp_weights
 from sim import outcome as outcomes
 
-LATEST = "latest"  # the opponent of a same-era assignment: the other learner's current params
 PFSP_MODES = ("hard", "even")
 
 
@@ -83,10 +83,10 @@ def opponent_distribution(role: str, own: Sequence[str], opponents: Sequence[str
             parts["nash"] = cfg.nash
     total = sum(parts.values())
     if total <= 0:  # e.g. same_era 0 and no checkpoints yet: nothing else exists
-        return [{"opponent": LATEST, "kind": "same_era", "probability": 1.0}]
+        return [{"opponent": LATEST, "kind": SAME_ERA, "probability": 1.0}]
     out = []
     if parts["same_era"] > 0:
-        out.append({"opponent": LATEST, "kind": "same_era", "probability": parts["same_era"] / total})
+        out.append({"opponent": LATEST, "kind": SAME_ERA, "probability": parts["same_era"] / total})
     if parts.get("pfsp", 0) > 0:
         x, _ = learner_win_rates(role, own, opponents, cells, cfg.decay, cfg.prior_games)
         for ckpt, w, rate in zip(opponents, pfsp_weights(x, cfg.pfsp_mode), x):

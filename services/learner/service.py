@@ -502,7 +502,7 @@ def opponent_group(meta: dict) -> str:
     """Whom a trajectory's rollout was played against, from the actor's `assignment` meta:
     `same_era` (the other learner's live params; also an actor that sends no assignment) or
     `league` (a frozen checkpoint that matchmaking drew: pfsp, nash, ...)."""
-    return "same_era" if meta.get("assignment", "same_era") == "same_era" else "league"
+    return keys.SAME_ERA if meta.get("assignment", keys.SAME_ERA) == keys.SAME_ERA else "league"
 
 
 # What each opponent group's columns hold (`vs_<group>/...`): its outcome counts, pooled like the
@@ -536,7 +536,7 @@ class UpdateLog:
         self.lags.extend(lags)
         for k, v in ppo_metrics.items():
             self.ppo[k] = self.ppo.get(k, 0.0) + v
-        for st, group in zip(rollout_stats, groups or ["same_era"] * len(rollout_stats)):
+        for st, group in zip(rollout_stats, groups or [keys.SAME_ERA] * len(rollout_stats)):
             if not st or (self.pooled is not None and st.keys() != self.pooled.keys()):
                 self.skipped += 1  # an actor without stats, or of another terrain: not pooled
                 continue

@@ -7,7 +7,9 @@
 # The whole stack of the profile runs for SECONDS after its warm-up (benchmarks/deploy_gpu.py
 # --state), then goes down. Its state (league database and blobs, the learners' latest
 # checkpoints, metrics and TensorBoard events, the evaluator's state, the newest recording, log
-# tails) comes back as OUT_DIR/league.tar.partNN (15 MiB each) with OUT_DIR/league.sha256.
+# tails) comes back as OUT_DIR/league.tar.partNN (15 MiB each) with OUT_DIR/league.sha256: one
+# gzipped tar stream, split (parts from before 2026-12-23 are a plain tar; both unpack).
+#   bash benchmarks/league_chunk.sh unpack PARTS_DIR DEST_DIR   (checked against league.sha256)
 # Where the state starts, first found wins:
 #   1. /tmp/league_state, which a warm machine keeps from the chunk before (same session);
 #   2. SEED_DIR, an unpacked state folder carried in;
@@ -35,7 +37,9 @@ pack_state() {  # STATE_DIR OUT_DIR: what travels, as OUT_DIR/league.tar.partNN 
   ls "$from"/run/recordings/*.mcap 2>/dev/null | sort | head -n -1 | xargs -r rm -f
   for f in "$from"/run/logs/*.log; do [[ -f $f ]] && tail -n 200 "$f" > "$f.tail" && mv "$f.tail" "$f"; done
   rm -rf "$from"/run/mps
-  tar -cf - -C "$from" . | split -b 15M -d - "$to/league.tar.part"
+  # gzip: the metrics and TensorBoard events, which grow with every update, shrink 4-6x (float
+  # checkpoints barely); the H200 state of 2026-12-23 went from 41.7 MB to 26.9 MB.
+  tar -cf - -C "$from" . | gzip -6 | split -b 15M -d - "$to/league.tar.part"
   (cd "$to" && sha256sum league.tar.part* > league.sha256)
   parts=$(ls "$to"/league.tar.part* | wc -l)
   if (( parts > 6 )); then
@@ -43,6 +47,25 @@ pack_state() {  # STATE_DIR OUT_DIR: what travels, as OUT_DIR/league.tar.partNN 
          "and league.sha256 (6): raise CHECKPOINT_EVERY" >&2
   fi
 }
+unpack_parts() {  # PARTS_DIR DEST_DIR: every part league.sha256 names, unchanged, in order
+  local from=$1 to=$2 name parts=()
+  # A missing or changed part (e.g. the machine was not kept warm between the receive calls)
+  # leaves DEST_DIR untouched.
+  (cd "$from" && sha256sum --quiet -c league.sha256) || { echo "the received parts are incomplete" >&2; return 1; }
+  while read -r _ name; do parts+=("$from/$name"); done < <(sort -k 2 "$from/league.sha256")
+  mkdir -p "$to"
+  if [[ $(head -c 2 "${parts[0]}" | od -An -tx1 | tr -d ' \n') == 1f8b ]]; then
+    cat "${parts[@]}" | gzip -dc | tar -xf - -C "$to"
+  else  # a plain tar, packed before 2026-12-23
+    cat "${parts[@]}" | tar -xf - -C "$to"
+  fi
+}
+if [[ ${1:-} == unpack ]]; then
+  from=${2:?unpack PARTS_DIR DEST_DIR} to=${3:?unpack PARTS_DIR DEST_DIR}
+  [[ -f $from/league.sha256 ]] || { echo "$from holds no league.sha256" >&2; exit 1; }
+  unpack_parts "$from" "$to"
+  exit
+fi
 if [[ ${1:-} == pack ]]; then  # an unpacked state, packed again (benchmarks/league_forget.py)
   from=${2:?pack STATE_DIR OUT_DIR} to=${3:?pack STATE_DIR OUT_DIR}
   mkdir -p "$to" && pack_state "$from" "$to"
@@ -63,10 +86,9 @@ if [[ ! -d $state/run ]]; then
   if [[ -n $seed ]]; then
     mkdir -p "$state" && cp -r "$seed"/. "$state"/ && chmod -R u+w "$state"
   elif [[ -f $inbox/league.sha256 ]]; then
-    # Every part the manifest names, unchanged, or nothing: a missing part means the machine was
-    # not kept warm between the receive calls (start again from the first).
-    (cd "$inbox" && sha256sum --quiet -c league.sha256) || { echo "the received parts are incomplete" >&2; exit 1; }
-    mkdir -p "$state" && cat "$inbox"/league.tar.part* | tar -xf - -C "$state" || exit 1
+    # A missing part means the machine was not kept warm between the receive calls (start again
+    # from the first).
+    unpack_parts "$inbox" "$state" || exit 1
     echo "resumed from $(wc -l < "$inbox/league.sha256") received part(s)"
   fi
 fi

@@ -26,15 +26,14 @@ sys.path.insert(0, str(ROOT))
 
 
 def unpack(returned: pathlib.Path, state: pathlib.Path) -> None:
-    """Every part league.sha256 names, unchanged, into `state` (as league_chunk.sh resumes one)."""
-    check = subprocess.run(["sha256sum", "--quiet", "-c", "league.sha256"], cwd=returned, capture_output=True,
-                           text=True)
-    if check.returncode != 0:
-        raise SystemExit(f"{returned}: the parts do not match league.sha256\n{check.stdout}{check.stderr}")
-    names = [line.split(maxsplit=1)[1].strip() for line in (returned / "league.sha256").read_text().splitlines()
-             if line.strip()]
-    data = b"".join((returned / name).read_bytes() for name in sorted(names))
-    subprocess.run(["tar", "-xf", "-", "-C", str(state)], input=data, check=True)
+    """Every part league.sha256 names, unchanged, into `state`, as league_chunk.sh resumes one (it
+    knows the parts' format: a gzipped tar, or a plain one from before 2026-12-23)."""
+    if not (returned / "league.sha256").is_file():
+        raise SystemExit(f"{returned}: no league.sha256 (league_chunk.sh's parts)")
+    done = subprocess.run(["bash", str(ROOT / "benchmarks/league_chunk.sh"), "unpack", str(returned), str(state)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"{returned}: the parts do not match league.sha256 or do not unpack\n{done.stdout}{done.stderr}")
 
 
 def main(argv=None) -> int:

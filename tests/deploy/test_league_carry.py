@@ -199,3 +199,43 @@ def test_a_returned_state_forgets_its_evaluation_games_and_packs_again(tmp_path)
     refused = subprocess.run([sys.executable, str(ROOT / "benchmarks/league_forget.py"), str(returned), str(out)],
                              capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert refused.returncode == 2 and "is not empty" in refused.stderr
+
+
+def test_the_state_travels_gzipped_and_a_plain_tar_from_before_still_unpacks(tmp_path):
+    state = tmp_path / "state"
+    (state / "run" / "learner_prey").mkdir(parents=True)
+    metrics = "".join(json.dumps({"update_step": i, "prey_win_rate": 0.5}) + "\n" for i in range(4000))
+    (state / "run" / "learner_prey" / "metrics.jsonl").write_text(metrics)
+    (state / "league.sqlite").write_bytes(os.urandom(4096))
+    chunk = ["bash", str(ROOT / "benchmarks/league_chunk.sh")]
+    packed = tmp_path / "packed"
+    assert subprocess.run([*chunk, "pack", str(state), str(packed)], capture_output=True).returncode == 0
+    part = packed / "league.tar.part00"
+    assert part.read_bytes()[:2] == b"\x1f\x8b"  # gzip
+    assert part.stat().st_size < len(metrics) / 4  # the metrics, which grow with every update, shrink
+
+    back = tmp_path / "back"
+    got = subprocess.run([*chunk, "unpack", str(packed), str(back)], capture_output=True, text=True)
+    assert got.returncode == 0, got.stderr
+    assert (back / "run" / "learner_prey" / "metrics.jsonl").read_text() == metrics
+    assert (back / "league.sqlite").read_bytes() == (state / "league.sqlite").read_bytes()
+
+    plain = tmp_path / "plain"  # as league_chunk.sh packed before 2026-12-23: a plain tar, split
+    plain.mkdir()
+    with tarfile.open(tmp_path / "plain.tar", "w") as tar:
+        tar.add(state, arcname=".")
+    data = (tmp_path / "plain.tar").read_bytes()
+    (plain / "league.tar.part00").write_bytes(data[: len(data) // 2])
+    (plain / "league.tar.part01").write_bytes(data[len(data) // 2:])
+    manifest(plain, ["league.tar.part00", "league.tar.part01"])
+    old = tmp_path / "old"
+    got = subprocess.run([*chunk, "unpack", str(plain), str(old)], capture_output=True, text=True)
+    assert got.returncode == 0, got.stderr
+    assert (old / "run" / "learner_prey" / "metrics.jsonl").read_text() == metrics
+
+    with open(part, "r+b") as f:  # a changed part: refused, nothing written
+        f.seek(100)
+        f.write(b"\x00\x01\x02")
+    refused = tmp_path / "refused"
+    got = subprocess.run([*chunk, "unpack", str(packed), str(refused)], capture_output=True, text=True)
+    assert got.returncode == 1 and "incomplete" in got.stderr and not refused.exists()

@@ -58,9 +58,9 @@ def load_run(path: str | pathlib.Path) -> list[dict]:
     """A metrics file, a fused run's folder or a service run's folder -> rows to tabulate."""
     path = pathlib.Path(path)
     if path.is_file():
-        return read_jsonl(path)
+        return _one_file(read_jsonl(path))
     if (path / "metrics.jsonl").is_file():
-        return read_jsonl(path / "metrics.jsonl")
+        return _one_file(read_jsonl(path / "metrics.jsonl"))
     learners = {role: path / f"learner_{role}" / "metrics.jsonl" for role in ("predator", "prey")}
     if not learners["predator"].is_file():
         raise SystemExit(f"{path}: neither metrics.jsonl nor learner_predator/metrics.jsonl")
@@ -76,6 +76,15 @@ def load_run(path: str | pathlib.Path) -> list[dict]:
         latest = _nearest(rounds, r.get("time", 0.0))
         if latest is not None and "nash_value" in latest:
             r["nash_value"] = latest["nash_value"]
+    return rows
+
+
+def _one_file(rows: list[dict]) -> list[dict]:
+    """A lone prey learner's file: its games against league predators go in the prey's column
+    (`vs_league/` in a learner's own file is its own role's league games)."""
+    prey_only = any("prey/ppo/action_std" in r for r in rows) and not any("predator/ppo/action_std" in r for r in rows)
+    if prey_only:
+        rows = [{(f"prey/{k}" if k.startswith("vs_league/") else k): v for k, v in r.items()} for r in rows]
     return rows
 
 

@@ -18,8 +18,9 @@
 #      of the last; benchmarks/league_carry.sh lays the parts out into carry folders);
 #   4. nothing: a new league.
 # The learners register a league checkpoint every CHECKPOINT_EVERY updates (default 250, ~3.5
-# min on an H100): every registered blob stays in the league and travels, and the hour's state
-# must come back in one call (8 files of <= 16 MiB: 6 parts, 90 MiB).
+# min on an H100): every registered blob (1.5 MB) stays in the league and travels, and the hour's
+# state must come back in one call (8 files of <= 16 MiB: 6 parts, 90 MiB; gzipped, 21 min of
+# league came to 26.9 MB and the hour is projected at ~46 MB).
 # END_BY: the wall-clock time (date +%s) by which the stack goes down whatever SECONDS says, so
 # that a long first compile shortens the chunk instead of losing it to the call's hard limit
 # (set it at the call's start: END_BY=$(( $(date +%s) + 520 )) leaves 80 s of a 600 s call).

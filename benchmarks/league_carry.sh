@@ -15,11 +15,13 @@ limit=$((64 * 1024 * 1024))
 (cd "$from" && sha256sum --quiet -c league.sha256) || { echo "$from: the parts do not match league.sha256" >&2; exit 1; }
 [[ -d $wheels ]] || { echo "no $wheels: python3 benchmarks/gpu_wheels.py league" >&2; exit 1; }
 rm -rf .league_carry_*
-# Every call also sends the working tree (tracked files, and untracked ones git does not ignore).
+# Every call also sends the working tree (tracked files, and untracked ones git does not ignore)
+# as it is on disk: a tracked file deleted from it (keep_state.sh take) is not sent.
 tree=0
 if git rev-parse --is-inside-work-tree >/dev/null 2>&1; then
-  tree=$(git ls-files -z -c -o --exclude-standard | xargs -0 -r du -cb 2>/dev/null | tail -1 | cut -f1)
-  tree=${tree:-0}
+  while IFS= read -r -d '' f; do
+    [[ -f $f ]] && tree=$((tree + $(stat -c %s "$f")))
+  done < <(git ls-files -z -c -o --exclude-standard)
 fi
 used=$(( $(du -cb "$wheels"/*.whl | tail -1 | cut -f1) + tree ))
 n=1

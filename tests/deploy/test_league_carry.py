@@ -239,3 +239,20 @@ def test_the_state_travels_gzipped_and_a_plain_tar_from_before_still_unpacks(tmp
     refused = tmp_path / "refused"
     got = subprocess.run([*chunk, "unpack", str(packed), str(refused)], capture_output=True, text=True)
     assert got.returncode == 1 and "incomplete" in got.stderr and not refused.exists()
+
+
+def test_a_tracked_file_taken_out_of_the_tree_is_not_counted(tmp_path):
+    # keep_state.sh take deletes the kept parts from the tree, where git still tracks them: the
+    # tree a call sends is what is on disk, and the lay-out must not fail on the missing files.
+    returned, wheels, names = returned_parts(tmp_path)
+    with open(tmp_path / "kept.bin", "wb") as f:
+        f.truncate(40 * MIB)
+    (tmp_path / ".gitignore").write_text(".whl_league/\n.league_carry_*/\nreturned/\n")
+    for cmd in (["git", "init", "-q"], ["git", "add", "kept.bin", ".gitignore"]):
+        subprocess.run(cmd, cwd=tmp_path, check=True)
+    (tmp_path / "kept.bin").unlink()
+    run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    laid = {p.name: sorted(q.name for q in p.iterdir()) for p in tmp_path.iterdir() if p.name.startswith(".league_carry_")}
+    assert laid[".league_carry_1"] == ["league.sha256", names[0], names[1]], laid  # as with an empty tree

@@ -7,7 +7,7 @@
 #   quick, c, d  four arms, SEEDS default 0: four runs a call (what a 530 s call fits at ~190
 #                iterations; quick and c ran on 2026-12-21, RESULTS.md);
 #   pair, e      two arms, for a call with less device time left;
-#   f            four arms against the capped default, SEEDS default 0;
+#   f, g         four arms against the capped default, SEEDS default 0 (g: the predator's finish);
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -95,6 +95,18 @@ set_f=(--arm uncapped ppo.max_action_std=inf
        --arm std_cap_1.0 ppo.max_action_std=1.0
        --arm capped_entropy_0.003 ppo.entropy_coef=0.003
        --arm capped_isaaclab_motor $motor)
+# Set g, against the capped default (2026-12-23, after the league's first 21 minutes): between
+# updates 500 and 729 the league's predator ran faster and caught less, against both preys, and
+# its final prey survives by sidestepping a predator that cannot brake. Charging past pays the
+# predator e^(lambda c) - 1 = 6.4 a unit of weight while closing and costs 0.86 while opening, and
+# the catch (50 x (T - t) / T) falls below that dense return by mid-episode. Aimed at the finish:
+# no `1 +` baseline for the predator (it is no longer paid for the episode going on), a catch
+# three times the paper's, and lambda 0.5 with the cap (0.25 and 0.5 ran only uncapped).
+# shellcheck disable=SC2046,SC2086
+set_g=(--arm capped
+       --arm predator_no_baseline env.reward.predator.instinct_baseline=0.0
+       --arm catch_150 env.reward.predator.catch=150.0
+       --arm capped_lambda_0.5 $(both instinct_lambda_s_per_m=0.5))
 set_league_baseline=(--arm same_era)
 uncapped=(ppo.max_action_std=inf)
 case $set_name in
@@ -104,11 +116,12 @@ case $set_name in
   d) arms=("${set_d[@]}") seeds=${seeds:-0} ;;
   e) arms=("${set_e[@]}") seeds=${seeds:-0} ;;
   f) arms=("${set_f[@]}") seeds=${seeds:-0} uncapped=() ;;
+  g) arms=("${set_g[@]}") seeds=${seeds:-0} uncapped=() ;;
   league_baseline) arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, league_baseline, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, g, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

@@ -144,3 +144,41 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     assert argv[argv.index("--max-iterations") + 1] == "1500" and argv[argv.index("--seeds") + 1] == "0"
     run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
     assert run.returncode == 2 and "names no arm" in run.stderr
+
+
+def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
+    # A misspelt key fails only when the fused trainer loads its profile, on the card, at the
+    # price of a call: load each arm here, with the wrapper's common overrides, as game_ab.py's
+    # runs would (`services.cli train-fused --config deploy/recipes/fused_gpu.toml --set ...`).
+    from services.common import config as config_lib
+    from services.learner.fused import FusedConfig
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    record = tmp_path / "argv.txt"
+    (bin_dir / "python3").write_text(f'#!/usr/bin/env bash\nprintf "%s\\n" "$@" > {record}\n')
+    (bin_dir / "python3").chmod(0o755)
+    env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "none"))
+    script = tmp_path / "wrapper.sh"
+    script.write_text((ROOT / "benchmarks" / "game_ab_issue26.sh").read_text().replace("/tmp/ab_", f"{tmp_path}/ab_"))
+    loaded = {}
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "league_baseline", "a", "b"):
+        run = bash(script, set_name, tmp_path / "out", 300, cwd=ROOT, env=env)
+        assert run.returncode == 0, run.stderr
+        argv = record.read_text().split("\n")[:-1]
+        common = argv[argv.index("--common") + 1:argv.index("--arm")]
+        end = argv.index("--pack")
+        starts = [i for i, a in enumerate(argv) if a == "--arm"]
+        for i, j in zip(starts, [*starts[1:], end]):
+            name, overrides = argv[i + 1], argv[i + 2:j]
+            cfg = config_lib.load_sections(FusedConfig, ROOT / "deploy/recipes/fused_gpu.toml",
+                                           config_lib.parse_set([*common, *overrides]))
+            loaded[f"{set_name}/{name}"] = cfg
+    g = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("g/")}
+    assert sorted(g) == ["capped", "capped_lambda_0.5", "catch_150", "predator_no_baseline"]
+    assert g["predator_no_baseline"].env.reward.predator.instinct_baseline == 0.0
+    assert g["predator_no_baseline"].env.reward.prey.instinct_baseline == 1.0
+    assert g["catch_150"].env.reward.predator.catch == 150.0
+    assert g["capped_lambda_0.5"].env.reward.prey.instinct_lambda_s_per_m == 0.5
+    assert all(cfg.ppo.max_action_std == 1.2 for cfg in g.values())  # against the capped default
+    assert loaded["d/std_cap_1.2"].ppo.max_action_std == 1.2 and loaded["d/no_action_clip"].ppo.max_action_std is None

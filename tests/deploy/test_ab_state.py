@@ -74,6 +74,13 @@ def test_state_holds_each_runs_newest_pair_and_unpacks_only_whole_and_under_its_
     assert run.returncode == 1 and "no run with a checkpoint pair" in run.stderr
 
 
+def wrapper_copy(tmp_path, ab_root):
+    """benchmarks/game_ab_issue26.sh, which writes to /tmp/ab_<tag>, copied to write under ab_root."""
+    script = tmp_path / "wrapper.sh"
+    script.write_text((ROOT / "benchmarks" / "game_ab_issue26.sh").read_text().replace("/tmp/ab_", f"{ab_root}/ab_"))
+    return script
+
+
 def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tmp_path):
     # A stand-in python3 records game_ab.py's arguments and leaves a checkpoint pair of one of
     # the two runs it was given behind, beside an earlier call's run that is not this call's.
@@ -94,10 +101,7 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     tmp = tmp_path / "tmp"
     env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", ONLY="std_cap_1.2 no_action_clip",
                RESUME="1", KEEP_STATE="1", SEEDS="0")
-    wrapper = ROOT / "benchmarks" / "game_ab_issue26.sh"
-    # The wrapper writes to /tmp/ab_<tag>; point it at this test's folder through a copy.
-    script = tmp_path / "wrapper.sh"
-    script.write_text(wrapper.read_text().replace("/tmp/ab_", f"{tmp}/ab_"))
+    script = wrapper_copy(tmp_path, tmp)
     run = bash(script, "d", out, 300, 190, cwd=ROOT, env=env)
     assert run.returncode == 0, run.stderr + run.stdout
     argv = record.read_text().split("\n")
@@ -159,8 +163,7 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     (bin_dir / "python3").write_text(f'#!/usr/bin/env bash\nprintf "%s\\n" "$@" > {record}\n')
     (bin_dir / "python3").chmod(0o755)
     env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "none"))
-    script = tmp_path / "wrapper.sh"
-    script.write_text((ROOT / "benchmarks" / "game_ab_issue26.sh").read_text().replace("/tmp/ab_", f"{tmp_path}/ab_"))
+    script = wrapper_copy(tmp_path, tmp_path)
     loaded = {}
     for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "league_baseline", "a", "b"):
         run = bash(script, set_name, tmp_path / "out", 300, cwd=ROOT, env=env)

@@ -36,6 +36,24 @@ def returned_parts(tmp_path):
     return returned, wheels, names
 
 
+def tracked_tree(tmp_path, name, mib):
+    """A git checkout in tmp_path tracking one file of `mib` MiB (the carry folders ignored)."""
+    with open(tmp_path / name, "wb") as f:
+        f.truncate(mib * MIB)
+    (tmp_path / ".gitignore").write_text(".whl_league/\n.league_carry_*/\nreturned/\n")
+    for cmd in (["git", "init", "-q"], ["git", "add", name, ".gitignore"]):
+        subprocess.run(cmd, cwd=tmp_path, check=True)
+    return tmp_path / name
+
+
+def laid_out(tmp_path, returned, wheels):
+    """league_carry.sh run in tmp_path -> {carry folder: the files it holds}."""
+    run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
+                         cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    return {p.name: sorted(q.name for q in p.iterdir()) for p in tmp_path.iterdir() if p.name.startswith(".league_carry_")}
+
+
 def test_parts_are_laid_out_within_each_calls_carry_and_a_changed_part_is_refused(tmp_path):
     returned, wheels, names = returned_parts(tmp_path)
 
@@ -63,15 +81,8 @@ def test_the_working_tree_counts_against_each_calls_carry(tmp_path):
     # Every call sends the checkout's tree too: 12 MiB of it leave the first call room for one
     # 15 MiB part beside 30 MiB of wheels, where an empty tree leaves room for two.
     returned, wheels, names = returned_parts(tmp_path)
-    with open(tmp_path / "tracked.bin", "wb") as f:
-        f.truncate(12 * MIB)
-    (tmp_path / ".gitignore").write_text(".whl_league/\n.league_carry_*/\nreturned/\n")
-    for cmd in (["git", "init", "-q"], ["git", "add", "tracked.bin", ".gitignore"]):
-        subprocess.run(cmd, cwd=tmp_path, check=True)
-    run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
-                         cwd=tmp_path, capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
-    laid = {p.name: sorted(q.name for q in p.iterdir()) for p in tmp_path.iterdir() if p.name.startswith(".league_carry_")}
+    tracked_tree(tmp_path, "tracked.bin", 12)
+    laid = laid_out(tmp_path, returned, wheels)
     assert laid == {".league_carry_1": ["league.sha256", names[0]], ".league_carry_2": names[1:]}, laid
     for folder in laid:
         size = sum(q.stat().st_size for q in (tmp_path / folder).iterdir()) + 12 * MIB
@@ -245,14 +256,6 @@ def test_a_tracked_file_taken_out_of_the_tree_is_not_counted(tmp_path):
     # keep_state.sh take deletes the kept parts from the tree, where git still tracks them: the
     # tree a call sends is what is on disk, and the lay-out must not fail on the missing files.
     returned, wheels, names = returned_parts(tmp_path)
-    with open(tmp_path / "kept.bin", "wb") as f:
-        f.truncate(40 * MIB)
-    (tmp_path / ".gitignore").write_text(".whl_league/\n.league_carry_*/\nreturned/\n")
-    for cmd in (["git", "init", "-q"], ["git", "add", "kept.bin", ".gitignore"]):
-        subprocess.run(cmd, cwd=tmp_path, check=True)
-    (tmp_path / "kept.bin").unlink()
-    run = subprocess.run(["bash", str(ROOT / "benchmarks/league_carry.sh"), str(returned), str(wheels)],
-                         cwd=tmp_path, capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
-    laid = {p.name: sorted(q.name for q in p.iterdir()) for p in tmp_path.iterdir() if p.name.startswith(".league_carry_")}
+    tracked_tree(tmp_path, "kept.bin", 40).unlink()
+    laid = laid_out(tmp_path, returned, wheels)
     assert laid[".league_carry_1"] == ["league.sha256", names[0], names[1]], laid  # as with an empty tree

@@ -37,7 +37,9 @@ class EstimatorConfig:
     or "pallas", one fused kernel that keeps each point's activations on chip (sim/point_kernel.py;
     forward only, its gradient is the jnp path's). "pallas" needs two per-point layers, each a
     power of two wide, and float32.
-    Same params, same function to float rounding; not yet measured on a card (RESULTS.md)."""
+    Same params, same function to float rounding. On an H100 at B = 4096 the full-vision env
+    step runs at 0.79x privileged with it (RESULTS.md, issue 30), so the GPU full-vision recipe
+    uses it; the default stays "xla", which every platform runs at speed."""
 
     def __post_init__(self):
         if self.point_dtype not in ("float32", "bfloat16"):

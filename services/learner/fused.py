@@ -135,7 +135,8 @@ class FusedTrainer:
     def _ppo_updates(self, learners, traj, keys) -> dict[str, tuple[ppo.LearnerState, dict]]:
         """Each role's (learner, metrics) after its PPO update on its side of the rollout."""
         def update(learner, role_traj, key, cfg):
-            return ppo.update(learner, self.networks, role_traj, traj.terminated, traj.truncated, key, cfg)
+            return ppo.update(learner, self.networks, role_traj, traj.terminated, traj.truncated, key, cfg,
+                              on_policy=True)  # acted with these very params this iteration
 
         if not self.cfg.train.update_roles_together:
             return {role: update(learners[role], traj.roles[role], key, self.cfg.ppo.for_role(role))

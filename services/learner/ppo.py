@@ -4,10 +4,18 @@
 
 Advantages are computed once per batch, from the critic's values before the update (Acme's
 choice, not brax's recompute-per-minibatch), one GAE per value head on its own reward group, and
-summed for the policy loss. The surrogate is taken against the *behaviour* log-probabilities
-stored in the trajectory, so data from an actor whose params lag the learner is corrected by
-the importance ratio (and clipped). The observation normaliser is updated *after* SGD, so the
+summed for the policy loss. The observation normaliser is updated *after* SGD, so the
 first minibatch of fresh on-policy data has ratio exactly 1.
+
+Data from an actor whose params lag the learner (the league's services) is learned with the
+decoupled objective of Hilton et al. 2021 ("Batch size-invariance for policy optimization"):
+the clipped ratio is taken against the *proximal* policy, the learner's own params when the
+update starts, and each sample is weighted by pi_proximal / pi_behaviour (capped). Clipping
+against the behaviour policy instead anchors every update's trust region one or two versions
+back; on the league's trained predator at lag 1 that ran away (approx KL 0.19 -> 1.1 within
+five updates, 76-89% of samples clipped) where lag 0 held at 0.03-0.19, and decoupled lag 1 at
+0.05-0.19 (benchmarks/lag_stability.py, RESULTS.md, issue 26).
+On-policy data (the fused trainer, `on_policy=True`) has proximal = behaviour: plain PPO.
 """
 
 from __future__ import annotations
@@ -61,6 +69,10 @@ class PPOConfig:
     epochs: int = 4
     minibatches: int = 4
     normalize_advantages: bool = True
+    behaviour_weight_cap: float = 2.0
+    """Off-policy data only: the cap on each sample's pi_proximal / pi_behaviour weight (the
+    decoupled objective above), so a few samples the learner has moved far from cannot dominate
+    a minibatch. On-policy data has weight 1."""
     max_action_std: float | None = 1.2
     """Upper bound on the policy's action std, kept by projecting the learned log-std after every
     optimiser step (so the policy gradient can still lower it); 1.2 is the std a policy starts at
@@ -78,6 +90,8 @@ class PPOConfig:
     """[ppo.prey]: the prey's own values of the keys RolePPO names."""
 
     def __post_init__(self):
+        if not (math.isfinite(self.behaviour_weight_cap) and self.behaviour_weight_cap >= 1.0):
+            raise ValueError(f"ppo.behaviour_weight_cap must be finite and >= 1, got {self.behaviour_weight_cap}")
         if self.max_action_std is not None and not self.max_action_std > 0:
             raise ValueError(f"ppo.max_action_std must be positive (inf: no cap), got {self.max_action_std}")
         if self.max_action_std == math.inf:  # TOML has no null: inf is how a profile says "no cap"
@@ -112,6 +126,8 @@ class Batch(NamedTuple):
     behaviour_log_prob: jax.Array
     advantage: jax.Array  # [N] summed over heads
     returns: jax.Array  # [N, 3]
+    proximal_log_prob: jax.Array | None = None  # [N] under the params the update starts from;
+    # None: on-policy, the behaviour policy is the proximal one
 
 
 def make_optimizer(cfg: PPOConfig):
@@ -158,7 +174,12 @@ def ppo_loss(trainable, params, networks: PolicyNetworks, batch: Batch, cfg: PPO
     p = {**params, **trainable}
     mean, log_std = networks.distribution(p, batch.actor_obs)
     log_prob = gaussian_log_prob(batch.action, mean, log_std)
-    log_ratio = log_prob - batch.behaviour_log_prob
+    if batch.proximal_log_prob is None:  # on-policy
+        anchor, weight = batch.behaviour_log_prob, jnp.ones_like(log_prob)
+    else:  # decoupled: the trust region around the proximal policy, the lag corrected by the weight
+        anchor = batch.proximal_log_prob
+        weight = jnp.minimum(jnp.exp(anchor - batch.behaviour_log_prob), cfg.behaviour_weight_cap)
+    log_ratio = log_prob - anchor
     ratio = jnp.exp(log_ratio)
     advantage = batch.advantage
     if cfg.normalize_advantages:
@@ -166,7 +187,7 @@ def ppo_loss(trainable, params, networks: PolicyNetworks, batch: Batch, cfg: PPO
     surrogate = jnp.minimum(
         ratio * advantage, jnp.clip(ratio, 1.0 - cfg.clip_ratio, 1.0 + cfg.clip_ratio) * advantage
     )
-    policy_loss = -surrogate.mean()
+    policy_loss = -(weight * surrogate).mean()
     values = networks.value(p, batch.critic_obs)
     value_loss = 0.5 * jnp.sum(jnp.square(values - batch.returns), axis=-1).mean()
     entropy = gaussian_entropy(log_std).mean()
@@ -180,6 +201,10 @@ def ppo_loss(trainable, params, networks: PolicyNetworks, batch: Batch, cfg: PPO
         "ppo/ratio_mean": ratio.mean(),
         "ppo/action_std": jnp.exp(log_std).mean(),
     }
+    if batch.proximal_log_prob is not None:  # how far the behaviour policy lags: 0 on fresh data
+        behaviour_log_ratio = batch.proximal_log_prob - batch.behaviour_log_prob
+        metrics["ppo/behaviour_kl"] = jnp.mean(jnp.expm1(behaviour_log_ratio) - behaviour_log_ratio)
+        metrics["ppo/behaviour_weight_capped"] = jnp.mean(behaviour_log_ratio > math.log(cfg.behaviour_weight_cap))
     return loss, metrics
 
 
@@ -218,8 +243,10 @@ def update_epoch(state: LearnerState, batch: Batch, key, networks: PolicyNetwork
     return jax.lax.scan(body, state, minibatches)
 
 
-def make_batch(state: LearnerState, networks: PolicyNetworks, traj, terminated, truncated, cfg: PPOConfig) -> Batch:
-    """A role's trajectory ([T, B]) -> the flat PPO batch, with advantages from the current critic."""
+def make_batch(state: LearnerState, networks: PolicyNetworks, traj, terminated, truncated, cfg: PPOConfig,
+               on_policy: bool = False) -> Batch:
+    """A role's trajectory ([T, B]) -> the flat PPO batch, with advantages from the current critic
+    (and, unless `on_policy`, the proximal log-probs under the current actor)."""
     params = jax.lax.stop_gradient(state.params)
     values = networks.value(params, traj.critic_obs)  # [T, B, 3]
     bootstrap = networks.value(params, traj.bootstrap_critic_obs)  # [B, 3]
@@ -231,6 +258,10 @@ def make_batch(state: LearnerState, networks: PolicyNetworks, traj, terminated, 
         traj.reward, values, next_values, terminated, done, cfg.gamma, cfg.gae_lambda
     )
     flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+    proximal = None
+    if not on_policy:
+        mean, log_std = networks.distribution(params, traj.actor_obs)
+        proximal = flat(gaussian_log_prob(traj.action, mean, log_std))
     return Batch(
         actor_obs=flat(traj.actor_obs),
         critic_obs=flat(traj.critic_obs),
@@ -238,12 +269,16 @@ def make_batch(state: LearnerState, networks: PolicyNetworks, traj, terminated, 
         behaviour_log_prob=flat(traj.log_prob),
         advantage=flat(advantages.sum(-1)),
         returns=flat(returns),
+        proximal_log_prob=proximal,
     )
 
 
-def update(state: LearnerState, networks: PolicyNetworks, traj, terminated, truncated, key, cfg: PPOConfig):
-    """One PPO update on a role's trajectory -> (state, metrics averaged over minibatches)."""
-    batch = make_batch(state, networks, traj, terminated, truncated, cfg)
+def update(state: LearnerState, networks: PolicyNetworks, traj, terminated, truncated, key, cfg: PPOConfig,
+           on_policy: bool = False):
+    """One PPO update on a role's trajectory -> (state, metrics averaged over minibatches).
+    `on_policy`: the trajectory was acted with exactly these params (the fused trainer), so
+    the behaviour policy is the proximal one; otherwise the decoupled objective."""
+    batch = make_batch(state, networks, traj, terminated, truncated, cfg, on_policy)
     n = batch.advantage.shape[0]
     if n % cfg.minibatches:
         raise ValueError(f"batch of {n} agent-steps does not split into {cfg.minibatches} minibatches")

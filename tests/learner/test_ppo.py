@@ -84,6 +84,59 @@ def test_lagging_behaviour_policy_is_corrected_by_the_ratio(small):
     assert float(metrics["ppo/clip_fraction"]) == 1.0  # e^0.5 = 1.65 > 1.2 everywhere
 
 
+
+def _loss_grads(small, batch):
+    networks, cfg, state = small
+    trainable = {"actor": state.params["actor"], "critic": state.params["critic"]}
+    grads, metrics = jax.grad(ppo.ppo_loss, has_aux=True)(trainable, state.params, networks, batch, cfg)
+    return grads["actor"], metrics
+
+
+@pytest.mark.parametrize("lag_log_ratio, weight", [(0.5, np.exp(0.5)), (1.0, 2.0)])  # 2.0: capped
+def test_stale_data_is_clipped_around_the_proximal_policy_and_weighted(small, lag_log_ratio, weight):
+    # The decoupled objective: the learner's own params are the proximal policy, so on a
+    # behaviour policy that lags (log-probs lower by `lag_log_ratio`) nothing is clipped, the
+    # ratio is 1, and each sample's gradient is the on-policy one times pi_prox / pi_behav
+    # (capped at behaviour_weight_cap = 2). Plain PPO would clip every sample here (e^0.5 > 1.2).
+    batch = _toy_batch(small[0], small[2].params, jax.random.PRNGKey(7))
+    fresh, _ = _loss_grads(small, batch)
+    stale = batch._replace(proximal_log_prob=batch.behaviour_log_prob,
+                           behaviour_log_prob=batch.behaviour_log_prob - lag_log_ratio)
+    grads, metrics = _loss_grads(small, stale)
+    assert float(metrics["ppo/ratio_mean"]) == pytest.approx(1.0, abs=1e-6)
+    assert float(metrics["ppo/clip_fraction"]) == 0.0
+    assert float(metrics["ppo/behaviour_kl"]) == pytest.approx(np.expm1(lag_log_ratio) - lag_log_ratio, rel=1e-4)
+    assert float(metrics["ppo/behaviour_weight_capped"]) == (1.0 if weight == 2.0 else 0.0)
+    # the actor's layers: the value loss does not reach them, nor the entropy bonus (only log_std)
+    policy_part = lambda g: {k: v for k, v in g["params"].items() if k != "log_std"}  # noqa: E731
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, weight * b, rtol=2e-4, atol=1e-7),
+                           policy_part(grads), policy_part(fresh))
+
+
+def test_the_decoupled_update_on_fresh_data_is_plain_ppo(small):
+    # Acted with the learner's own params: proximal = behaviour, so the update the league's
+    # learners run (on_policy=False) ends where the fused trainer's (on_policy=True) does.
+    networks, cfg, state = small
+    T, B = 4, 16
+    k_obs, k_act, k_upd = jax.random.split(jax.random.PRNGKey(8), 3)
+    obs = jax.random.normal(k_obs, (T, B, networks.actor_obs_size))
+    critic = jnp.zeros((T, B, networks.critic_obs_size))
+    action, log_prob = networks.act(policy_params(state.params), obs, k_act)
+    traj = ToyTrajectory(actor_obs=obs, critic_obs=critic, action=action, log_prob=log_prob,
+                         reward=jnp.stack([-jnp.sum(action**2, -1)] + [jnp.zeros((T, B))] * 2, -1),
+                         final_critic_obs=critic, bootstrap_critic_obs=critic[0])
+    ends = (jnp.ones((T, B)), jnp.zeros((T, B)))
+    plain, _ = ppo.update(state, networks, traj, *ends, k_upd, cfg, on_policy=True)
+    decoupled, metrics = ppo.update(state, networks, traj, *ends, k_upd, cfg, on_policy=False)
+    assert float(metrics["ppo/behaviour_kl"]) == pytest.approx(0.0, abs=1e-6)
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6),
+                           decoupled.params["actor"], plain.params["actor"])
+
+
+def test_behaviour_weight_cap_below_one_is_refused():
+    with pytest.raises(ValueError, match="behaviour_weight_cap"):
+        ppo.PPOConfig(behaviour_weight_cap=0.5)
+
 class ToyTrajectory:
     """Attributes of a RoleTrajectory, for a one-step bandit-like problem."""
 

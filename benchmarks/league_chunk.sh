@@ -26,6 +26,8 @@
 # (set it at the call's start: END_BY=$(( $(date +%s) + 520 )) leaves 80 s of a 600 s call).
 # LEAGUE_SET: profile overrides for the whole run (e.g. the game settings issue 26's A/B picked),
 # kept in the state: a later chunk with other overrides is refused, so one hour is one setting.
+# Exit status: deploy_gpu.py's (or the pack's) after the state is packed, so a failed chunk still
+# returns what it left and says it failed.
 set -uo pipefail
 state=${LEAGUE_STATE:-/tmp/league_state} inbox=${LEAGUE_INBOX:-/tmp/league_in}  # (tests point these elsewhere)
 pack_state() {  # STATE_DIR OUT_DIR: what travels, as OUT_DIR/league.tar.partNN and league.sha256
@@ -106,6 +108,8 @@ sets=()
 for kv in $settings; do sets+=(--set "$kv"); done
 python3 benchmarks/deploy_gpu.py --profile "${PROFILE:-gpu}" --seconds "$seconds" --warmup-timeout 300 \
   --set "learner.checkpoint_every=${CHECKPOINT_EVERY:-250}" "${sets[@]}" --state "$state" > "$out/chunk.json"
-echo "deploy_gpu exit $?"
-pack_state "$state" "$out"
+rc=$?
+echo "deploy_gpu exit $rc"
+pack_state "$state" "$out" || { echo "packing $state failed" >&2; (( rc )) || rc=1; }
 du -sh "$state"; ls -la "$out"; tail -c 1500 "$out/chunk.json"
+exit "$rc"

@@ -137,6 +137,22 @@ def test_received_parts_resume_only_when_every_part_arrived(tmp_path):
     assert got.returncode == 1 and "no league.tar.part*" in got.stderr
 
 
+def test_a_failed_chunk_packs_what_it_left_and_exits_with_its_status(tmp_path):
+    # A stand-in python3 for deploy_gpu.py that fails: the chunk used to end with `tail`'s 0, so a
+    # card call whose stack never came up read as a success. It still packs the state.
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "python3").write_text('#!/usr/bin/env bash\necho "{}"\nexit 3\n')
+    (bin_dir / "python3").chmod(0o755)
+    env = {**os.environ, "LEAGUE_STATE": str(tmp_path / "league_state"), "LEAGUE_INBOX": str(tmp_path / "league_in"),
+           "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    out = tmp_path / "out"
+    out.mkdir()
+    got = subprocess.run(["bash", str(ROOT / "benchmarks/league_chunk.sh"), str(out), "5"], env=env,
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert got.returncode == 3 and "deploy_gpu exit 3" in got.stdout, got.stdout + got.stderr
+    assert (out / "league.sha256").is_file() and (out / "league.tar.part00").is_file()
+
 def test_the_league_runs_with_its_overrides_and_refuses_other_ones_in_a_later_chunk(tmp_path):
     # A stand-in python3 records deploy_gpu.py's arguments; the chunk then packs what it left.
     bin_dir = tmp_path / "bin"

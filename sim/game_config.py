@@ -195,6 +195,10 @@ def warp_problem(platform: str) -> str | None:
 NOT_THE_GAME = ("impl", "warp")
 """Env settings that choose how the same game is computed, not what it is: left out of
 `game_version`, so that policies trained on either implementation meet in one league."""
+IMPLEMENTATION_AT_DEFAULT = (("estimator", "point_kernel"),)
+"""Nested settings of the same kind (the estimator's per-point kernel: the same function to
+float rounding), hashed at their default value, so that every sim_version named before they
+existed stays the same and a policy trained with either meets the other in one league."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,7 +251,10 @@ def check_game(cfg) -> None:
 def game_version(base: str, env_config) -> str:
     """`base` plus a short hash of the env config (a dataclass): results of two games with any
     setting apart never share a sim_version, so a league never mixes their outcomes. The
-    implementation (NOT_THE_GAME) is not part of it."""
+    implementation (NOT_THE_GAME, IMPLEMENTATION_AT_DEFAULT) is not part of it."""
     game = {k: v for k, v in dataclasses.asdict(env_config).items() if k not in NOT_THE_GAME}
+    for section, key in IMPLEMENTATION_AT_DEFAULT:
+        default = next(f.default for f in dataclasses.fields(getattr(env_config, section)) if f.name == key)
+        game[section] = {**game[section], key: default}
     blob = json.dumps(game, sort_keys=True, default=str)
     return f"{base}+{hashlib.sha256(blob.encode()).hexdigest()[:12]}"

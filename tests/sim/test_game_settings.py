@@ -96,6 +96,19 @@ def test_sim_version_names_the_game():
     assert changed.sim_version != base.sim_version
 
 
+def test_the_point_kernel_is_not_the_game():
+    # The estimator's fused kernel computes the same function as its XLA path: a run with it
+    # plays the same game (one league, one cross-play), and the default game keeps the name it
+    # has had since before the kernel existed. Its compute dtype is part of the game.
+    from sim.vision_config import EstimatorConfig
+
+    base = EnvConfig()
+    assert base.sim_version == "pounce-sim-1+a75e9f763714"  # its name before the kernel was left out
+    kernel = EnvConfig(estimator=EstimatorConfig(point_kernel="pallas"))
+    assert kernel.sim_version == base.sim_version
+    assert EnvConfig(estimator=EstimatorConfig(point_dtype="bfloat16")).sim_version != base.sim_version
+
+
 def test_random_episode_start_and_whole_episodes():
     env = make_env("flat", num_envs=8, random_episode_start=True, episode_steps=50,
                    spawn_min_separation_m=2.0, spawn_max_separation_m=2.5, collision_termination=True)

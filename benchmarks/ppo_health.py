@@ -1,0 +1,50 @@
+"""A service run's PPO health, per learner, in windows of updates (issue 26): the approx KL and
+clip fraction against the proximal policy, the behaviour KL and capped share of the decoupled
+objective, the action std, the role's speed and the prey win rate, each the window's median.
+Healthy on-policy-like PPO reads approx KL ~0.01 and clip fraction ~0.1-0.2.
+
+    python3 benchmarks/ppo_health.py RUN_DIR [--window 60]
+RUN_DIR holds learner_predator/ and learner_prey/ with their metrics.jsonl (a league state's run/).
+Metrics a run lacks (older runs have no behaviour_kl) read as '-'."""
+import argparse
+import json
+import statistics
+from pathlib import Path
+
+PPO_KEYS = ('approx_kl', 'clip_fraction', 'behaviour_kl', 'behaviour_weight_capped', 'action_std')
+
+
+def window_medians(rows: list[dict], role: str) -> dict[str, float | None]:
+    def median(key: str) -> float | None:
+        values = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
+        return statistics.median(values) if values else None
+    medians = {k: median(f'{role}/ppo/{k}') for k in PPO_KEYS}
+    medians['speed'] = median(f'planar_speed/{role}')
+    medians['prey_win'] = median('prey_win_rate')
+    return medians
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('run_dir', type=Path)
+    parser.add_argument('--window', type=int, default=60)
+    args = parser.parse_args()
+    if args.window < 1:
+        parser.error('--window must be >= 1')
+    columns = ('first update',) + PPO_KEYS + ('speed', 'prey_win')
+    for role in ('predator', 'prey'):
+        path = args.run_dir / f'learner_{role}' / 'metrics.jsonl'
+        if not path.is_file():
+            parser.error(f'no {path}')
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        print(f'\n{role} ({len(rows)} updates)\n| ' + ' | '.join(columns) + ' |\n|' + '---:|' * len(columns))
+        for start in range(0, len(rows), args.window):
+            window = rows[start:start + args.window]
+            medians = window_medians(window, role)
+            cells = [str(window[0].get('update_step', start))]
+            cells += ['-' if v is None else f'{v:.3f}' for v in medians.values()]
+            print('| ' + ' | '.join(cells) + ' |')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,27 @@
+"""benchmarks/ppo_health.py: each window's medians come from that window's updates, per role, and a
+metric a run lacks reads as '-'."""
+
+import json
+import sys
+
+from tests.league_db.conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import ppo_health  # noqa: E402
+
+
+def test_windows_take_their_own_medians_and_missing_metrics_read_as_a_dash(tmp_path, capsys, monkeypatch):
+    for role in ("predator", "prey"):
+        d = tmp_path / f"learner_{role}"
+        d.mkdir()
+        rows = [{"update_step": i + 1, f"{role}/ppo/approx_kl": 0.2 if i < 3 else 0.01,
+                 f"{role}/ppo/clip_fraction": 0.5, f"planar_speed/{role}": float(i)} for i in range(6)]
+        d.joinpath("metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    monkeypatch.setattr(sys, "argv", ["ppo_health.py", str(tmp_path), "--window", "3"])
+    ppo_health.main()
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 1 |") or line.startswith("| 4 |")]
+    assert len(lines) == 4  # two windows for each role
+    first, second = lines[0].strip("| ").split(" | "), lines[1].strip("| ").split(" | ")
+    assert first[1] == "0.200" and second[1] == "0.010"  # approx_kl, window by window
+    assert first[3] == "-"  # behaviour_kl: absent from this run
+    assert first[6] == "1.000" and second[6] == "4.000"  # speed medians of updates 1-3 and 4-6

@@ -51,8 +51,8 @@ def main(argv=None) -> int:
         out = {}
         for role in ROLES:
             acted = traj.roles[role]
-            c = compact.compact(layouts[role], acted, traj.terminated, traj.truncated, args.num_envs * args.horizon)
-            c = compact.with_behaviour_log_prob(layouts[role], c, networks, params[role])
+            c = compact.for_learner(layouts[role], acted, traj.terminated, traj.truncated, args.num_envs * args.horizon,
+                                    networks, params[role])
             rebuilt, _, _ = compact.rebuild(layouts[role], c)
             out[role] = {"actor_obs": jnp.abs(rebuilt.actor_obs - acted.actor_obs).max(-1),
                          "critic_obs": jnp.abs(rebuilt.critic_obs - acted.critic_obs).max(-1),

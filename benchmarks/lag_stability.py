@@ -63,9 +63,9 @@ def main(argv=None) -> int:
 
     @jax.jit
     def travelled(traj, behaviour):  # the actor pool's compaction, then the learner's rebuild
-        c = compact.compact(layout, traj.roles[args.role], traj.terminated, traj.truncated,
-                            args.num_envs * args.horizon)
-        return compact.rebuild(layout, compact.with_behaviour_log_prob(layout, c, networks, behaviour))
+        return compact.rebuild(layout, compact.for_learner(layout, traj.roles[args.role], traj.terminated,
+                                                           traj.truncated, args.num_envs * args.horizon,
+                                                           networks, behaviour))
 
     @jax.jit
     def learn(state, rebuilt, key):

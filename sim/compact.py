@@ -248,6 +248,15 @@ def with_behaviour_log_prob(layout: Layout, c: CompactTrajectory, networks, para
     return c._replace(log_prob=gaussian_log_prob(c.action.astype(jnp.float32), mean, log_std))
 
 
+def for_learner(layout: Layout, traj: RoleTrajectory, terminated, truncated, max_truncated: int, networks, params,
+                vision: VisionCompact | None = None) -> CompactTrajectory:
+    """A role's rollout as it travels to its learner: compacted, with the behaviour log-prob
+    recomputed on what the learner will rebuild. The actor pool's one path, so that the
+    benchmarks that check it (compaction_check.py, lag_stability.py) check the same one."""
+    c = compact(layout, traj, terminated, truncated, max_truncated)
+    return with_behaviour_log_prob(layout, c, networks, params, vision)
+
+
 # --- the truncated-step list: padded to a fixed length on the card, unpadded on the wire ---
 
 

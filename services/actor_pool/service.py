@@ -135,12 +135,11 @@ class Worker:
             env_state, traj = rollout(params_by_role, env_state, key)
             out = {}
             for role in ROLES:
-                c = compact.compact(self.layouts[role], traj.roles[role], traj.terminated, traj.truncated,
-                                    self.cfg.max_truncated)
                 v = None
                 if traj.vision is not None:
                     v = compact.compact_vision(self.networks.env_actor_obs_size, traj.roles[role], traj.vision[role])
-                c = compact.with_behaviour_log_prob(self.layouts[role], c, self.networks, params_by_role[role], v)
+                c = compact.for_learner(self.layouts[role], traj.roles[role], traj.terminated, traj.truncated,
+                                        self.cfg.max_truncated, self.networks, params_by_role[role], v)
                 out[role] = (c, v)
             ended = traj.terminated + traj.truncated > 0
             counts = {name: jax.numpy.sum(ended & (traj.outcome == code)) for name, code in outcomes.CODES.items()}

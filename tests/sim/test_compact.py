@@ -62,8 +62,7 @@ def test_wire_size_is_under_256_bytes_per_agent_step(short_episodes):
 def test_recomputed_behaviour_log_prob_gives_ratio_one_on_the_learner(short_episodes):
     env, networks, params, traj = short_episodes
     layout = compact.Layout(env.config.observation, "privileged", ROLE_ONE_HOT["prey"])
-    c = compact.compact(layout, traj.roles["prey"], traj.terminated, traj.truncated, max_truncated=16)
-    c = compact.with_behaviour_log_prob(layout, c, networks, params["prey"])
+    c = compact.for_learner(layout, traj.roles["prey"], traj.terminated, traj.truncated, 16, networks, params["prey"])
     rebuilt, _, _ = compact.rebuild(layout, c)
     from sim.networks import gaussian_log_prob
 

@@ -7,9 +7,13 @@ Healthy on-policy-like PPO reads approx KL ~0.01 and clip fraction ~0.1-0.2.
 RUN_DIR holds learner_predator/ and learner_prey/ with their metrics.jsonl (a league state's run/).
 Metrics a run lacks (older runs have no behaviour_kl) read as '-'."""
 import argparse
-import json
 import statistics
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from services.common.metrics_log import read_jsonl  # noqa: E402
 
 PPO_KEYS = ('approx_kl', 'clip_fraction', 'behaviour_kl', 'behaviour_weight_capped', 'action_std')
 
@@ -36,7 +40,7 @@ def main() -> None:
         path = args.run_dir / f'learner_{role}' / 'metrics.jsonl'
         if not path.is_file():
             parser.error(f'no {path}')
-        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        rows = read_jsonl(path)  # a torn last line (a live run's file) is skipped
         print(f'\n{role} ({len(rows)} updates)\n| ' + ' | '.join(columns) + ' |\n|' + '---:|' * len(columns))
         for start in range(0, len(rows), args.window):
             window = rows[start:start + args.window]

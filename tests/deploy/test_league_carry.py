@@ -153,6 +153,7 @@ def test_a_failed_chunk_packs_what_it_left_and_exits_with_its_status(tmp_path):
     assert got.returncode == 3 and "deploy_gpu exit 3" in got.stdout, got.stdout + got.stderr
     assert (out / "league.sha256").is_file() and (out / "league.tar.part00").is_file()
 
+
 def test_the_league_runs_with_its_overrides_and_refuses_other_ones_in_a_later_chunk(tmp_path):
     # A stand-in python3 records deploy_gpu.py's arguments; the chunk then packs what it left.
     bin_dir = tmp_path / "bin"

@@ -1,12 +1,15 @@
 """A service run's PPO health, per learner, in windows of updates (issue 26): the approx KL and
 clip fraction against the proximal policy, the behaviour KL and capped share of the decoupled
-objective, the action std, the role's speed and the prey win rate, each the window's median.
+objective, the action std, the role's speed and the prey win rate, each the window's median;
+and, since a median hides a runaway's first updates, the window's largest approx KL, the share
+of its updates that `ppo.target_kl` stopped early and the updates dropped for a NaN or inf.
 Healthy on-policy-like PPO reads approx KL ~0.01 and clip fraction ~0.1-0.2.
 
     python3 benchmarks/ppo_health.py RUN_DIR [--window 60]
 RUN_DIR holds learner_predator/ and learner_prey/ with their metrics.jsonl (a league state's run/).
 Metrics a run lacks (older runs have no behaviour_kl) read as '-'."""
 import argparse
+import math
 import statistics
 import sys
 from pathlib import Path
@@ -18,13 +21,25 @@ from services.common.metrics_log import read_jsonl  # noqa: E402
 PPO_KEYS = ('approx_kl', 'clip_fraction', 'behaviour_kl', 'behaviour_weight_capped', 'action_std')
 
 
-def window_medians(rows: list[dict], role: str) -> dict[str, float | None]:
+def window_medians(rows: list[dict], role: str, dropped_before: int = 0) -> dict[str, float | None]:
+    """The window's medians of PPO_KEYS, speed and prey win; its largest approx KL (NaN where
+    any update's was not finite); the share stopped early; the updates dropped for a NaN or inf
+    in it (`updates_rejected_non_finite` is a running count: minus `dropped_before`)."""
+    def values(key: str) -> list[float]:
+        return [r[key] for r in rows if isinstance(r.get(key), (int, float))]
+
     def median(key: str) -> float | None:
-        values = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
-        return statistics.median(values) if values else None
+        found = values(key)
+        return statistics.median(found) if found else None
     medians = {k: median(f'{role}/ppo/{k}') for k in PPO_KEYS}
     medians['speed'] = median(f'planar_speed/{role}')
     medians['prey_win'] = median('prey_win_rate')
+    kls = values(f'{role}/ppo/approx_kl')
+    medians['kl_max'] = (max(kls) if all(math.isfinite(k) for k in kls) else math.nan) if kls else None
+    stopped = values(f'{role}/ppo/early_stopped')
+    medians['early_stopped'] = statistics.mean(stopped) if stopped else None
+    dropped = values('updates_rejected_non_finite')
+    medians['non_finite'] = dropped[-1] - dropped_before if dropped else None
     return medians
 
 
@@ -35,18 +50,20 @@ def main() -> None:
     args = parser.parse_args()
     if args.window < 1:
         parser.error('--window must be >= 1')
-    columns = ('first update',) + PPO_KEYS + ('speed', 'prey_win')
+    columns = ('first update',) + PPO_KEYS + ('speed', 'prey_win', 'approx_kl max', 'early_stopped', 'non_finite')
     for role in ('predator', 'prey'):
         path = args.run_dir / f'learner_{role}' / 'metrics.jsonl'
         if not path.is_file():
             parser.error(f'no {path}')
         rows = read_jsonl(path)  # a torn last line (a live run's file) is skipped
         print(f'\n{role} ({len(rows)} updates)\n| ' + ' | '.join(columns) + ' |\n|' + '---:|' * len(columns))
+        dropped = 0
         for start in range(0, len(rows), args.window):
             window = rows[start:start + args.window]
-            medians = window_medians(window, role)
+            medians = window_medians(window, role, dropped)
+            dropped += medians['non_finite'] or 0
             cells = [str(window[0].get('update_step', start))]
-            cells += ['-' if v is None else f'{v:.3f}' for v in medians.values()]
+            cells += ['-' if v is None else f'{v:.3f}' if k != 'non_finite' else str(int(v)) for k, v in medians.items()]
             print('| ' + ' | '.join(cells) + ' |')
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from services.common.config import load_toml
 from services.learner import fused
-from sim.networks import policy_params
+from sim.networks import gaussian_log_prob, policy_params
 from sim.scene import ROLES
 
 
@@ -40,7 +40,14 @@ def random_trajectory(trainer: fused.FusedTrainer, learners, seed: int = 0, done
         jnp.asarray(rng.normal(size=leaf.shape), leaf.dtype) if jnp.issubdtype(leaf.dtype, jnp.floating)
         else jnp.zeros(leaf.shape, leaf.dtype) for leaf in leaves])
     done = jnp.asarray(rng.random(traj.terminated.shape) < done_rate, jnp.float32)
-    return traj.replace(terminated=done * (rng.random(done.shape) < terminated_share), truncated=done)
+    # Each role's behaviour log-prob is its own policy's of the random action, as in a real
+    # rollout: random ones would put every ratio far from 1, and ppo.target_kl would stop the
+    # update before its first step.
+    roles = {}
+    for role, own in traj.roles.items():
+        mean, log_std = trainer.networks.distribution(params_by_role[role], own.actor_obs)
+        roles[role] = own.replace(log_prob=gaussian_log_prob(own.action, mean, log_std).astype(own.log_prob.dtype))
+    return traj.replace(roles=roles, terminated=done * (rng.random(done.shape) < terminated_share), truncated=done)
 
 
 def main(argv=None):

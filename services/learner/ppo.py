@@ -68,6 +68,13 @@ class PPOConfig:
     learning_rate: float = 5e-4
     epochs: int = 4
     minibatches: int = 4
+    target_kl: float | None = 0.1
+    """Early stop (CleanRL's and SB3's `target_kl`): an update takes no further minibatch steps
+    once a minibatch's approx KL against the proximal policy, measured before its step, is above
+    this. Healthy updates of this game stay well under it (per-update mean KL: median ~0.01, p99
+    0.03-0.06, in the league and the fused baseline on the card); the league's prey ran away
+    without it at update 820 (mean KL 0.03 -> 0.45 in one update, then 1-13, a ratio of 7e18
+    and NaN params by update 848; RESULTS.md, issue 26). `inf` (or None): every step is taken."""
     normalize_advantages: bool = True
     behaviour_weight_cap: float = 2.0
     """Off-policy data only: the cap on each sample's pi_proximal / pi_behaviour weight (the
@@ -92,6 +99,10 @@ class PPOConfig:
     def __post_init__(self):
         if not (math.isfinite(self.behaviour_weight_cap) and self.behaviour_weight_cap >= 1.0):
             raise ValueError(f"ppo.behaviour_weight_cap must be finite and >= 1, got {self.behaviour_weight_cap}")
+        if self.target_kl is not None and not self.target_kl > 0:
+            raise ValueError(f"ppo.target_kl must be positive (inf: no early stop), got {self.target_kl}")
+        if self.target_kl == math.inf:
+            object.__setattr__(self, "target_kl", None)
         if self.max_action_std is not None and not self.max_action_std > 0:
             raise ValueError(f"ppo.max_action_std must be positive (inf: no cap), got {self.max_action_std}")
         if self.max_action_std == math.inf:  # TOML has no null: inf is how a profile says "no cap"
@@ -169,6 +180,10 @@ def compute_gae(rewards, values, next_values, terminated, done, gamma, gae_lambd
     return advantages, advantages + values
 
 
+MAX_LOG_RATIO = 20.0
+"""The bound on log(pi / pi_anchor) in the surrogate (see ppo_loss)."""
+
+
 def ppo_loss(trainable, params, networks: PolicyNetworks, batch: Batch, cfg: PPOConfig):
     """-> (loss, metrics). `trainable` holds the actor and critic weights being differentiated."""
     p = {**params, **trainable}
@@ -179,7 +194,9 @@ def ppo_loss(trainable, params, networks: PolicyNetworks, batch: Batch, cfg: PPO
     else:  # decoupled: the trust region around the proximal policy, the lag corrected by the weight
         anchor = batch.proximal_log_prob
         weight = jnp.minimum(jnp.exp(anchor - batch.behaviour_log_prob), cfg.behaviour_weight_cap)
-    log_ratio = log_prob - anchor
+    # A sample the policy has made e^20 times likelier is far outside any trust region; bounding
+    # the exponent keeps its ratio (and the loss) finite where float32 would overflow at e^88.
+    log_ratio = jnp.minimum(log_prob - anchor, MAX_LOG_RATIO)
     ratio = jnp.exp(log_ratio)
     advantage = batch.advantage
     if cfg.normalize_advantages:
@@ -229,18 +246,35 @@ def cap_log_std(actor_params, log_max: float):
     )
 
 
-def update_epoch(state: LearnerState, batch: Batch, key, networks: PolicyNetworks, cfg: PPOConfig):
-    """One pass over the batch in `cfg.minibatches` shuffled minibatches."""
+def update_epoch(state: LearnerState, stopped, batch: Batch, key, networks: PolicyNetworks, cfg: PPOConfig):
+    """One pass over the batch in `cfg.minibatches` shuffled minibatches -> ((state, stopped),
+    metrics). `stopped`: the update has passed `cfg.target_kl`, and its state stays as it is."""
     n = batch.advantage.shape[0]
     permutation = jax.random.permutation(key, n)
     minibatches = jax.tree_util.tree_map(
         lambda x: x[permutation].reshape((cfg.minibatches, -1) + x.shape[1:]), batch
     )
 
-    def body(s, mb):
-        return update_minibatch(s, mb, networks, cfg)
+    def body(carry, mb):
+        s, stopped = carry
+        stepped, metrics = update_minibatch(s, mb, networks, cfg)
+        if cfg.target_kl is not None:  # the KL in `metrics` is this minibatch's before its step
+            stopped = stopped | (metrics["ppo/approx_kl"] > cfg.target_kl)
+        metrics["ppo/steps_taken"] = 1.0 - stopped.astype(jnp.float32)
+        return (_keep_if(stopped, s, stepped), stopped), metrics
 
-    return jax.lax.scan(body, state, minibatches)
+    return jax.lax.scan(body, (state, stopped), minibatches)
+
+
+def _keep_if(keep, old, new):
+    """`old` where the scalar `keep` holds, else `new`, leaf by leaf (jit- and vmap-safe)."""
+    return jax.tree_util.tree_map(lambda o, n: jnp.where(keep, o, n), old, new)
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
 def make_batch(state: LearnerState, networks: PolicyNetworks, traj, terminated, truncated, cfg: PPOConfig,
@@ -283,18 +317,26 @@ def update(state: LearnerState, networks: PolicyNetworks, traj, terminated, trun
     if n % cfg.minibatches:
         raise ValueError(f"batch of {n} agent-steps does not split into {cfg.minibatches} minibatches")
 
-    def epoch(s, k):
-        return update_epoch(s, batch, k, networks, cfg)
+    def epoch(carry, k):
+        s, stopped = carry
+        return update_epoch(s, stopped, batch, k, networks, cfg)
 
-    state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
+    before = state
+    (state, stopped), metrics = jax.lax.scan(epoch, (state, jnp.bool_(False)), jax.random.split(key, cfg.epochs))
     metrics = jax.tree_util.tree_map(jnp.mean, metrics)
+    metrics["ppo/early_stopped"] = stopped.astype(jnp.float32)
     params = dict(state.params)
     params["actor_normalizer"] = update_normalizer(params["actor_normalizer"], traj.actor_obs)
     params["critic_normalizer"] = update_normalizer(params["critic_normalizer"], traj.critic_obs)
     metrics["value/mean_return"] = batch.returns.sum(-1).mean()
     metrics["value/explained_variance"] = _explained_variance(state, networks, batch)  # after SGD
     state = state.replace(params=params, update_step=state.update_step + 1)
-    return state, metrics
+    # An update that left a NaN or inf anywhere (params, normaliser, optimiser moments) is
+    # dropped whole: the state stays as it came, and `ppo/rejected_non_finite` says so. The
+    # caller decides what else to skip (the learner service publishes nothing for it).
+    finite = _all_finite((state.params, state.opt_state))
+    metrics["ppo/rejected_non_finite"] = 1.0 - finite.astype(jnp.float32)
+    return _keep_if(~finite, before, state), metrics
 
 
 def _explained_variance(state, networks, batch):

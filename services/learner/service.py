@@ -68,6 +68,8 @@ class LearnerServiceConfig:
     tensorboard_dir: str | None = "runs/{run}/tensorboard/learner_{role}"
     """The same scalars as TensorBoard events (unset: none)."""
     log_every: int = 1
+    max_rejected_updates_in_a_row: int = 20
+    """Updates dropped for a NaN or inf (ppo.update) before the learner stops with an error."""
     data_parallel: bool = False
     """Split each PPO batch over every card this process sees (deploy's CUDA_VISIBLE_DEVICES
     for the learner) with the params replicated (services/learner/data_parallel.py); false or
@@ -143,7 +145,9 @@ class Learner:
         self.checkpoint_dir = pathlib.Path(self.cfg.checkpoint_dir.format(run=self.run, role=role))
         self.rejected = Rejections(f"learner[{role}]")
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
-                         "checkpoints_registered": 0, "wait_s": 0.0, "inbox_dropped": 0}
+                         "checkpoints_registered": 0, "wait_s": 0.0, "inbox_dropped": 0,
+                         "updates_rejected_non_finite": 0}
+        self.rejected_in_a_row = 0
         self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
         self.batch_lags: list[int] = []  # the lags of the batch the update loop took last
         self.metrics: dict[str, float] = {}  # the latest update's PPO metrics, for status and the curves
@@ -409,16 +413,17 @@ class Learner:
                     progress(log, "learner %s has its first batch; compiling the update", self.role)
                     t_first = time.monotonic()
                 state, metrics = self.step(state, placed)
+                m = jax.device_get(metrics)  # scalars, and the wait for the update
+                if first:
+                    progress(log, "learner %s: first update done in %.1f s (compile included)", self.role,
+                             time.monotonic() - t_first)
+                if self._rejected_non_finite(m, served):
+                    continue
                 steps = int(np.prod(placed[0].log_prob.shape))
                 served.env_steps += steps
                 self.counters["updates"] += 1
                 self.counters["agent_steps"] += steps
-                if first:
-                    jax.block_until_ready(state.ppo.update_step)
-                    progress(log, "learner %s: first update done in %.1f s (compile included)", self.role,
-                             time.monotonic() - t_first)
                 self._publish_update(state.ppo, served, league, publish)
-                m = jax.device_get(metrics)  # scalars; the params are already on the host
                 self.metrics = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
                 curves.add(self.metrics, [trajectory[2] for trajectory, _ in ready.items], self.batch_lags, steps,
                            groups=[trajectory[3] for trajectory, _ in ready.items])
@@ -432,6 +437,23 @@ class Learner:
             if self.counters["updates"]:
                 self.save(state.ppo, served.env_steps, None, served.checkpoint_id)
             curves.close()
+
+    def _rejected_non_finite(self, metrics: dict, served: Served) -> bool:
+        """True when `step` dropped its update for a NaN or inf (ppo.update keeps the state as it
+        came): counted and logged, nothing published or checkpointed. Many in a row mean the data
+        or the state is broken, and the learner stops loudly (the supervisor restarts it from its
+        last checkpoint) rather than serve the same params for ever."""
+        if not metrics.get("ppo/rejected_non_finite", 0.0):
+            self.rejected_in_a_row = 0
+            return False
+        self.counters["updates_rejected_non_finite"] += 1
+        self.rejected_in_a_row += 1
+        log.warning("learner %s: update on version %d left NaN or inf (approx KL %s); dropped, params "
+                    "unchanged (%d dropped, %d in a row)", self.role, served.version,
+                    metrics.get("ppo/approx_kl"), self.counters["updates_rejected_non_finite"], self.rejected_in_a_row)
+        if self.rejected_in_a_row >= self.cfg.max_rejected_updates_in_a_row:
+            raise RuntimeError(f"learner {self.role}: {self.rejected_in_a_row} updates in a row left NaN or inf")
+        return True
 
     def _publish_update(self, learner: ppo.LearnerState, served: Served, league, publish):
         """After an update: every `checkpoint_every` a checkpoint (local and in the league),
@@ -563,7 +585,8 @@ class UpdateLog:
             "policy_lag/median": lags[len(lags) // 2] if lags else float("nan"),
             "policy_lag/max": lags[-1] if lags else float("nan"),
             "rollouts": self.rollouts, "rollouts_without_stats": self.skipped,
-            "dropped_stale": counters.get("dropped_stale", 0), "time": time.time(),
+            "dropped_stale": counters.get("dropped_stale", 0),
+            "updates_rejected_non_finite": counters.get("updates_rejected_non_finite", 0), "time": time.time(),
         })
         self.out.write(row, step=update_step)
         self._reset()

@@ -25,3 +25,17 @@ def test_windows_take_their_own_medians_and_missing_metrics_read_as_a_dash(tmp_p
     assert first[1] == "0.200" and second[1] == "0.010"  # approx_kl, window by window
     assert first[3] == "-"  # behaviour_kl: absent from this run
     assert first[6] == "1.000" and second[6] == "4.000"  # speed medians of updates 1-3 and 4-6
+
+
+def test_a_window_shows_its_largest_kl_its_early_stops_and_its_own_dropped_updates():
+    # A median hides a runaway's first updates; the window's max, NaN included, does not. The
+    # dropped count is a running one in the metrics, so a window reports only its own.
+    rows = [{"prey/ppo/approx_kl": kl, "prey/ppo/early_stopped": stopped, "updates_rejected_non_finite": dropped}
+            for kl, stopped, dropped in ((0.01, 0.0, 2), (0.45, 1.0, 2), (0.02, 1.0, 5))]
+    medians = ppo_health.window_medians(rows, "prey", dropped_before=2)
+    assert medians["approx_kl"] == 0.02 and medians["kl_max"] == 0.45
+    assert medians["early_stopped"] == 2 / 3
+    assert medians["non_finite"] == 3
+    rows[2]["prey/ppo/approx_kl"] = float("nan")
+    assert ppo_health.window_medians(rows, "prey")["kl_max"] != ppo_health.window_medians(rows, "prey")["kl_max"]  # NaN
+    assert ppo_health.window_medians(rows[:1], "predator")["kl_max"] is None  # nothing for that role

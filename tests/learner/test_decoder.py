@@ -8,6 +8,7 @@ import threading
 
 import jax
 import numpy as np
+import pytest
 
 from services.common import wire
 from services.common.metrics_log import read_jsonl
@@ -185,3 +186,52 @@ def test_the_curves_keep_same_era_and_league_rollouts_apart(tmp_path):
     assert row["vs_league/episodes/caught"] == 5.0 and row["vs_league/planar_speed/prey"] == 0.75
     assert row["vs_league/locomotion_failure_rate"] == 2 / 8
     assert "vs_league/reward/prey/alive" not in row  # outcomes and speeds only
+
+
+def _loop_with_outcomes(tmp_path, rejected, in_a_row_limit=20):
+    """Runs the update loop over len(rejected) real batches with `step` replaced by one that
+    returns the state as it came and `ppo/rejected_non_finite` from `rejected`, as ppo.update
+    does for an update that left NaN. -> (learner, published messages, metrics rows)."""
+    metrics_path = tmp_path / "metrics.jsonl"
+    learner = Learner(load_learner_file(None, {
+        "learner.max_truncated": 8, "learner.checkpoint_dir": str(tmp_path / "ckpt"),
+        "learner.metrics_path": str(metrics_path), "learner.tensorboard_dir": "",
+        "learner.max_rejected_updates_in_a_row": in_a_row_limit}), "prey")
+    got = _run_decoder(learner, ListInbox([("k", _payload(learner, 1)) for _ in rejected]), len(rejected))
+    state, served = learner.resume()
+    outcomes = iter(rejected)
+    learner.step = lambda s, placed: (s, {"ppo/rejected_non_finite": next(outcomes), "ppo/approx_kl": 0.01,
+                                          "loss/value": 1.0})
+    batches, published = queue.Queue(), []
+    for batch in got:
+        batches.put(batch)
+    batches.put(None)  # then the loop stops (below) rather than wait on an idle decoder
+    waiting = threading.Event()
+    decoder = threading.Thread(target=waiting.wait, daemon=True)
+    decoder.start()
+
+    def next_batch(queue_, _decoder):
+        item = queue_.get_nowait()
+        if item is None:
+            learner.stop.set()
+        return item
+
+    learner._next_batch = next_batch
+    try:
+        learner._update_loop(state, served, batches, decoder, None, published.append)
+    finally:
+        waiting.set()
+    return learner, published, read_jsonl(metrics_path) if metrics_path.exists() else []
+
+
+def test_an_update_that_left_nan_publishes_nothing_and_is_counted(tmp_path):
+    learner, published, rows = _loop_with_outcomes(tmp_path, [0.0, 1.0, 1.0, 0.0])
+    assert len(published) == 2  # the two good updates' params, none for the dropped ones
+    assert learner.counters["updates"] == 2 and learner.counters["updates_rejected_non_finite"] == 2
+    assert learner.counters["version"] == 3  # 1, then one version per published update
+    assert [r["updates_rejected_non_finite"] for r in rows] == [0, 2]
+
+
+def test_updates_that_keep_leaving_nan_stop_the_learner_loudly(tmp_path):
+    with pytest.raises(RuntimeError, match="3 updates in a row left NaN"):
+        _loop_with_outcomes(tmp_path, [1.0, 0.0, 1.0, 1.0, 1.0], in_a_row_limit=3)

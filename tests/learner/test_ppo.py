@@ -137,6 +137,84 @@ def test_behaviour_weight_cap_below_one_is_refused():
     with pytest.raises(ValueError, match="behaviour_weight_cap"):
         ppo.PPOConfig(behaviour_weight_cap=0.5)
 
+def test_target_kl_must_be_positive_and_inf_turns_it_off():
+    with pytest.raises(ValueError, match="target_kl"):
+        ppo.PPOConfig(target_kl=0.0)
+    assert ppo.PPOConfig(target_kl=float("inf")).target_kl is None
+
+
+def _toy_update_inputs(networks, state, seed=8, T=4, B=16):
+    k_obs, k_act = jax.random.split(jax.random.PRNGKey(seed))
+    obs = jax.random.normal(k_obs, (T, B, networks.actor_obs_size))
+    critic = jnp.zeros((T, B, networks.critic_obs_size))
+    action, log_prob = networks.act(policy_params(state.params), obs, k_act)
+    traj = ToyTrajectory(actor_obs=obs, critic_obs=critic, action=action, log_prob=log_prob,
+                         reward=jnp.stack([-jnp.sum(action**2, -1)] + [jnp.zeros((T, B))] * 2, -1),
+                         final_critic_obs=critic, bootstrap_critic_obs=critic[0])
+    return traj, (jnp.ones((T, B)), jnp.zeros((T, B)))
+
+
+def _kl_moved(networks, before, after, traj):
+    """approx KL of `after`'s policy from `before`'s on the trajectory's actions."""
+    def log_prob(state):
+        mean, log_std = networks.distribution(policy_params(state.params), traj.actor_obs)
+        return gaussian_log_prob(traj.action, mean, log_std)
+    log_ratio = log_prob(after) - log_prob(before)
+    return float(jnp.mean(jnp.expm1(log_ratio) - log_ratio))
+
+
+def test_target_kl_stops_an_update_that_runs_away_and_leaves_a_gentle_one_alone(small):
+    # lr 0.05 moves the policy far within the update's 16 minibatch steps; with target_kl the
+    # update stops taking steps once a minibatch's KL (measured before its step) passes it. At
+    # the default lr the default target never binds, and the update is the unbounded one.
+    networks, _, state = small
+    traj, ends = _toy_update_inputs(networks, state)
+    key = jax.random.PRNGKey(9)
+    moved = {}
+    for target in (None, 0.02):
+        cfg = ppo.PPOConfig(learning_rate=0.05, target_kl=target, max_action_std=None)
+        after, metrics = ppo.update(state, networks, traj, *ends, key, cfg)
+        moved[target] = _kl_moved(networks, state, after, traj), metrics
+    free, free_metrics = moved[None]
+    stopped, stopped_metrics = moved[0.02]
+    assert free > 0.1 and float(free_metrics["ppo/early_stopped"]) == 0.0
+    assert float(free_metrics["ppo/steps_taken"]) == 1.0
+    assert float(stopped_metrics["ppo/early_stopped"]) == 1.0
+    assert 0 < float(stopped_metrics["ppo/steps_taken"]) < 1  # the first step is always taken (KL 0)
+    assert stopped < free / 3
+
+    gentle, gentle_metrics = ppo.update(state, networks, traj, *ends, key, ppo.PPOConfig())
+    unbounded, _ = ppo.update(state, networks, traj, *ends, key, ppo.PPOConfig(target_kl=None))
+    assert float(gentle_metrics["ppo/early_stopped"]) == 0.0
+    jax.tree_util.tree_map(np.testing.assert_array_equal, gentle.params, unbounded.params)
+
+
+def test_an_update_that_leaves_nan_is_dropped_whole(small):
+    # One NaN reward makes every gradient NaN: the update must come back as the state it was
+    # given (params, normaliser, optimiser, update step), flagged, never as NaN params.
+    networks, cfg, state = small
+    traj, ends = _toy_update_inputs(networks, state)
+    traj.reward = traj.reward.at[0, 0, 0].set(jnp.nan)
+    after, metrics = jax.jit(lambda s, k: ppo.update(s, networks, traj, *ends, k, cfg))(state, jax.random.PRNGKey(9))
+    assert float(metrics["ppo/rejected_non_finite"]) == 1.0
+    jax.tree_util.tree_map(np.testing.assert_array_equal, (after.params, after.opt_state, after.update_step),
+                           (state.params, state.opt_state, state.update_step))
+    traj.reward = jnp.nan_to_num(traj.reward)
+    fine, metrics = ppo.update(state, networks, traj, *ends, jax.random.PRNGKey(9), cfg)
+    assert float(metrics["ppo/rejected_non_finite"]) == 0.0 and int(fine.update_step) == int(state.update_step) + 1
+
+
+def test_a_ratio_past_float32_stays_finite(small):
+    # A sample the policy made e^100 times likelier than its anchor: exp would overflow float32
+    # to inf, and inf times a negative advantage to a loss of -inf and NaN gradients.
+    networks, cfg, state = small
+    batch = _toy_batch(networks, state.params, jax.random.PRNGKey(10))
+    far = batch._replace(behaviour_log_prob=batch.behaviour_log_prob - 100.0)
+    grads, metrics = _loss_grads(small, far)
+    assert float(metrics["ppo/ratio_mean"]) == pytest.approx(np.exp(ppo.MAX_LOG_RATIO), rel=1e-4)
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
+
+
 class ToyTrajectory:
     """Attributes of a RoleTrajectory, for a one-step bandit-like problem."""
 
@@ -182,7 +260,9 @@ def _toy_bandit_run(cfg, iterations=60):
 
 def test_ppo_decisively_improves_a_toy_problem():
     # A random policy (std 1.2) earns about -3; PPO must get within a fraction of that in 60 updates.
-    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, epochs=4, minibatches=4)
+    # (lr 3e-3, 6x the game's, takes steps that target_kl would cut short: off here, as in the
+    # test below; test_target_kl_... checks it leaves updates at the game's lr alone)
+    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, epochs=4, minibatches=4, target_kl=None)
     first_reward, reward, mean_reward, _ = _toy_bandit_run(cfg)
     # The deterministic policy's error shrinks to a small fraction of where it started
     # (at init the mean is ~0, so its error is E|target|^2 = 0.64 + 0.25 = 0.89).
@@ -212,7 +292,7 @@ def test_entropy_bonus_alone_grows_the_std_unless_capped(small):
 def test_a_capped_std_still_shrinks_and_learns():
     # The cap is a projection, not a clip of the gradient: capped at its initial 1.2, the std
     # still falls where noise costs reward, and PPO still solves the toy problem.
-    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, max_action_std=1.2)
+    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate=3e-3, max_action_std=1.2, target_kl=None)
     _, _, mean_reward, std = _toy_bandit_run(cfg)
     assert mean_reward > -0.1
     assert std < 1.0

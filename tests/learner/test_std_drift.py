@@ -48,7 +48,10 @@ def test_the_model_s_drift_is_the_bonus_against_the_minibatch_noise():
 def test_with_a_silent_reward_the_entropy_bonus_alone_grows_the_std_at_the_model_s_rate():
     """The claim behind set d's arms, on the real update: with no reward signal, log std climbs
     at about the model's rate, and without the bonus it does not climb."""
-    cfg = dataclasses.replace(ppo.PPOConfig(), entropy_coef=1.0, learning_rate=1e-3, max_action_std=None)
+    # target_kl off: on 32-sample minibatches of pure-noise advantages the means' fit to the
+    # noise passes it within an update, and the model is of the bonus alone, step by step
+    cfg = dataclasses.replace(ppo.PPOConfig(), entropy_coef=1.0, learning_rate=1e-3, max_action_std=None,
+                              target_kl=None)
     kwargs = dict(horizon=8, num_envs=16, iterations=6, beta=0.0, clip=1.0, sigma=1.0, seed=0)
     stds = std_drift.run_arm(NETWORKS, cfg, **kwargs)
     measured = math.log(stds[-1] / stds[0]) / (len(stds) - 1)

@@ -149,10 +149,14 @@ def load(path: str | os.PathLike, target: Any) -> tuple[Any, dict[str, Any], str
     return state, metadata, digest
 
 
+def complete(directory: str | os.PathLike, pattern: str = "*.ckpt") -> list[pathlib.Path]:
+    """The complete checkpoints in `directory`, oldest first by name (names carry zero-padded
+    iteration numbers). `save` writes the .sha256 last, so a file without one is a save that a
+    crash cut short: it is left out (`load` still refuses such a file when it is named)."""
+    return [f for f in sorted(pathlib.Path(directory).glob(pattern)) if f.with_name(f.name + ".sha256").is_file()]
+
+
 def latest(directory: str | os.PathLike, pattern: str = "*.ckpt") -> pathlib.Path | None:
-    """The newest complete checkpoint in `directory` by name (names carry zero-padded iteration
-    numbers). `save` writes the .sha256 last, so a file without one is a save that a crash cut
-    short: it is passed over and the one before it resumes (`load` still refuses such a file
-    when it is named)."""
-    files = [f for f in sorted(pathlib.Path(directory).glob(pattern)) if f.with_name(f.name + ".sha256").is_file()]
+    """The newest complete checkpoint in `directory` (see `complete`): the one a restart resumes."""
+    files = complete(directory, pattern)
     return files[-1] if files else None

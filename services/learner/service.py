@@ -118,6 +118,12 @@ def load_learner_file(path, overrides=None) -> LearnerFile:
     return load_sections(LearnerFile, path, overrides)
 
 
+def _finite(state: ppo.LearnerState) -> bool:
+    """Every float in the params and the optimizer state is finite."""
+    leaves = jax.tree_util.tree_leaves((state.params, state.opt_state))
+    return all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating))
+
+
 def params_message(role: str, state: ppo.LearnerState, version: int, checkpoint_id: str) -> bytes:
     return wire.encode(wire.Message(
         kind="params", role=role, arrays=wire.flatten_tree(jax.device_get(policy_params(state.params))),
@@ -146,7 +152,7 @@ class Learner:
         self.rejected = Rejections(f"learner[{role}]")
         self.counters = {"updates": 0, "trajectories": 0, "dropped_stale": 0, "agent_steps": 0,
                          "checkpoints_registered": 0, "wait_s": 0.0, "inbox_dropped": 0,
-                         "updates_rejected_non_finite": 0}
+                         "updates_rejected_non_finite": 0, "resume_skipped_non_finite": 0}
         self.rejected_in_a_row = 0
         self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
         self.batch_lags: list[int] = []  # the lags of the batch the update loop took last
@@ -188,12 +194,24 @@ class Learner:
 
     def initial_state(self):
         template = ppo.init_learner(self.networks, self.ppo_cfg, jax.random.PRNGKey(self.cfg.seed))
-        latest = checkpoint.latest(self.checkpoint_dir, "step-*.ckpt")
-        if latest is None:
+        files = checkpoint.complete(self.checkpoint_dir, "step-*.ckpt")
+        if not files:
             return template, {"checkpoint_id": "", "env_steps": 0}
-        state, metadata, _ = checkpoint.load(latest, template)
-        log.info("resumed %s from %s (update %d)", self.role, latest, int(state.update_step))
-        return state, metadata
+        # A checkpoint holding NaN or inf (saved by code without ppo's non-finite guard) would be
+        # served, rejected by every actor, and stall the league without a word: it is moved
+        # aside (kept, as `*.ckpt.non_finite`, out of the resume and pruning globs) and the newest
+        # finite one resumes instead. None at all is an error, not a fresh start.
+        for path in reversed(files):
+            state, metadata, _ = checkpoint.load(path, template)
+            if _finite(state):
+                log.info("resumed %s from %s (update %d)", self.role, path, int(state.update_step))
+                return state, metadata
+            self.counters["resume_skipped_non_finite"] += 1
+            for f in (path, path.with_name(path.name + ".sha256")):
+                os.replace(f, f.with_name(f.name + ".non_finite"))
+            log.error("%s: checkpoint %s holds NaN or inf; moved aside, trying an older one", self.role, path)
+        raise RuntimeError(f"learner {self.role}: every checkpoint in {self.checkpoint_dir} holds NaN or inf "
+                           f"({len(files)} of them); restore a good one or move them aside to start afresh")
 
     def resume(self) -> tuple[TrainState, Served]:
         """The latest local checkpoint (or fresh params) as a TrainState, and the next param

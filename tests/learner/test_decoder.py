@@ -235,3 +235,28 @@ def test_an_update_that_left_nan_publishes_nothing_and_is_counted(tmp_path):
 def test_updates_that_keep_leaving_nan_stop_the_learner_loudly(tmp_path):
     with pytest.raises(RuntimeError, match="3 updates in a row left NaN"):
         _loop_with_outcomes(tmp_path, [1.0, 0.0, 1.0, 1.0, 1.0], in_a_row_limit=3)
+
+
+def test_a_resume_passes_over_a_checkpoint_holding_nan_and_refuses_when_every_one_does(tmp_path):
+    learner = _learner(tmp_path)
+    good, _ = learner.initial_state()
+    good = good.replace(update_step=good.update_step + 10)
+    learner.save(good, 100, None, "")
+    poisoned = good.replace(update_step=good.update_step + 10,
+                             params=jax.tree_util.tree_map(lambda x: x * np.nan, good.params))
+    learner.save(poisoned, 200, None, "")
+
+    state, metadata = _learner(tmp_path).initial_state()  # a restart
+    assert int(state.update_step) == 10 and metadata["env_steps"] == 100
+    ckpt = tmp_path / "ckpt"
+    assert sorted(p.name for p in ckpt.glob("step-*")) == [  # the NaN one kept, out of the resume glob
+        "step-0000000010.ckpt", "step-0000000010.ckpt.sha256",
+        "step-0000000020.ckpt.non_finite", "step-0000000020.ckpt.sha256.non_finite"]
+
+    (ckpt / "step-0000000010.ckpt").unlink()
+    (ckpt / "step-0000000010.ckpt.sha256").unlink()
+    learner.save(poisoned, 200, None, "")
+    again = _learner(tmp_path)
+    with pytest.raises(RuntimeError, match="every checkpoint .* holds NaN or inf"):
+        again.initial_state()
+    assert again.counters["resume_skipped_non_finite"] == 1

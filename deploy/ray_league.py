@@ -287,24 +287,41 @@ def up(args, profile: pathlib.Path, sections: DeploySections) -> int:
     _say(sections, f"up on the Ray cluster at {sections.ray.address} (namespace {sections.ray.namespace}); "
          f"deploy/status and deploy/down --profile {args.profile}")
     if getattr(args, "attach", False):
-        _say(sections, "attached: Ctrl-C detaches, the league keeps running")
-        try:
-            while True:
-                time.sleep(sections.deploy.status_every_s)
-                _say(sections, "  ".join(f"{s['name']}:{s['state']}@{s['node']}" for s in _statuses(ray, sections)))
-        except KeyboardInterrupt:
-            _say(sections, "detached")
+        _follow(ray, sections)
     return 0
+
+
+def _follow(ray, sections: DeploySections):
+    """Status lines every `status_every_s` until Ctrl-C. The signal only sets a flag: a
+    KeyboardInterrupt raised inside a `ray.get` can be swallowed by Ray's signal check (the
+    follower then never detached, in CI under load), where a flag is read on the next turn."""
+    detach = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: detach.set())
+    _say(sections, "attached: Ctrl-C detaches, the league keeps running")
+    try:
+        while not detach.wait(sections.deploy.status_every_s):
+            line = "  ".join(f"{s['name']}:{s['state']}@{s['node']}" for s in _statuses(ray, sections))
+            if not detach.is_set():
+                _say(sections, line)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    _say(sections, "detached")
 
 
 def _statuses(ray, sections: DeploySections) -> list[dict[str, Any]]:
     existing = _existing(ray, sections)
     restarts = _restart_counts(ray)
+    names = sorted(existing, key=lambda n: (START_ORDER.get(kind_of(n), 99), n))
+    # Asked all at once: one 10 s wait for the lot, not 10 s for each actor that does not answer.
+    refs = {name: existing[name].status.remote() for name in names}
+    answered = set(ray.wait(list(refs.values()), num_returns=len(refs), timeout=10)[0]) if refs else set()
     out = []
-    for name in sorted(existing, key=lambda n: (START_ORDER.get(kind_of(n), 99), n)):
+    for name in names:
         handle = existing[name]
         try:
-            s = ray.get(handle.status.remote(), timeout=10)
+            if refs[name] not in answered:
+                raise TimeoutError
+            s = ray.get(refs[name], timeout=1)
         except (ray.exceptions.RayError, TimeoutError) as err:
             s = {"name": name, "node": "-", "pid": None, "state": "restarting", "error": type(err).__name__}
         s["restarts"] = restarts.get(handle._actor_id.hex())

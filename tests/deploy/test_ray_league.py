@@ -225,10 +225,13 @@ def test_a_process_without_the_member_certificate_gets_nothing_from_the_hub(leag
 
 def test_status_shows_live_counters_and_attach_follows_until_ctrl_c(league):
     c = league
-    done = c.deploy("status", timeout=120)
-    assert done.returncode == 0, done.stdout + done.stderr[-2000:]
-    rows = {line.split()[0]: line for line in done.stdout.splitlines()[2:]}
-    assert "version" in rows["learner_predator"] and "rollouts" in rows["actor_worker_0"], done.stdout
+
+    def live_counters():  # run alone, this test can meet a league whose learners have not published yet
+        done = c.deploy("status", timeout=120)
+        assert done.returncode == 0, done.stdout + done.stderr[-2000:]
+        rows = {line.split()[0]: line for line in done.stdout.splitlines()[2:]}
+        return "version" in rows.get("learner_predator", "") and "rollouts" in rows.get("actor_worker_0", "")
+    wait_for(live_counters, 300, "the learners' and the actor's counters in deploy/status", c, poll_s=2.0)
     attached = subprocess.Popen(["ip", "netns", "exec", c.net.names["hub"], sys.executable, "-m", "deploy.supervisor",
                                  "up", "--profile", str(c.profile), "--attach"], cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.DEVNULL, text=True)

@@ -8,6 +8,7 @@
 #                iterations; quick and c ran on 2026-12-21, RESULTS.md);
 #   pair, e      two arms, for a call with less device time left;
 #   f, g         four arms against the capped default, SEEDS default 0 (g: the predator's finish);
+#   h            three arms against the capped default: rl_games' bounds loss on the action means;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -107,6 +108,15 @@ set_g=(--arm capped
        --arm predator_no_baseline env.reward.predator.instinct_baseline=0.0
        --arm catch_150 env.reward.predator.catch=150.0
        --arm capped_lambda_0.5 $(both instinct_lambda_s_per_m=0.5))
+# Set h, against the capped default (2026-12-24): 58-81% of every policy's action-mean components
+# sit past the env's clip at 1 and drift outward with training (benchmarks/action_bounds.py; the
+# league's prey 741: median |mean| 2.4, max 14.5), where a mean moves PPO's ratio and nothing the
+# robot does; the league's prey ran away at update 820. rl_games' bounds loss pulls means past
+# 1.1 back (ppo.bounds_loss_coef); 0.01 and 0.001 of the sum over 12 joints of (|mean| - 1.1)^2,
+# about 20 at the current medians. Three arms: SEEDS="0 1" makes six runs, fewer than sets a and b run a call.
+set_h=(--arm capped
+       --arm bounds_0.01 ppo.bounds_loss_coef=0.01
+       --arm bounds_0.001 ppo.bounds_loss_coef=0.001)
 set_league_baseline=(--arm same_era)
 uncapped=(ppo.max_action_std=inf)
 case $set_name in
@@ -117,11 +127,12 @@ case $set_name in
   e) arms=("${set_e[@]}") seeds=${seeds:-0} ;;
   f) arms=("${set_f[@]}") seeds=${seeds:-0} uncapped=() ;;
   g) arms=("${set_g[@]}") seeds=${seeds:-0} uncapped=() ;;
+  h) arms=("${set_h[@]}") seeds=${seeds:-0} uncapped=() ;;
   league_baseline) arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, g, league_baseline, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, g, h, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

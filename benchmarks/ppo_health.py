@@ -40,6 +40,9 @@ def window_medians(rows: list[dict], role: str, dropped_before: int = 0) -> dict
     medians['early_stopped'] = statistics.mean(stopped) if stopped else None
     dropped = values('updates_rejected_non_finite')
     medians['non_finite'] = dropped[-1] - dropped_before if dropped else None
+    # The share of action-mean components past the env's clip at +-1, where a mean moves the
+    # ratio and nothing the robot does (ppo.bounds_loss_coef; benchmarks/action_bounds.py).
+    medians['mean_past_1'] = median(f'{role}/ppo/mean_past_1')
     return medians
 
 
@@ -50,7 +53,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.window < 1:
         parser.error('--window must be >= 1')
-    columns = ('first update',) + PPO_KEYS + ('speed', 'prey_win', 'approx_kl max', 'early_stopped', 'non_finite')
+    columns = ('first update',) + PPO_KEYS + ('speed', 'prey_win', 'approx_kl max', 'early_stopped', 'non_finite',
+                                 'mean past 1')
     for role in ('predator', 'prey'):
         path = args.run_dir / f'learner_{role}' / 'metrics.jsonl'
         if not path.is_file():

@@ -14,6 +14,11 @@ KEEP = (
     "predator/loss/value", "prey/loss/value", "predator/ppo/approx_kl", "prey/ppo/approx_kl",
     "predator/ppo/action_std", "prey/ppo/action_std", "predator/ppo/clip_fraction", "prey/ppo/clip_fraction",
     "predator/ppo/behaviour_kl", "prey/ppo/behaviour_kl",
+    # the guards' and the action bounds' (issue 26): early stops, dropped updates, means past the clip
+    *(f"{role}/{key}" for role in ("predator", "prey") for key in (
+        "ppo/early_stopped", "ppo/steps_taken", "ppo/rejected_non_finite", "ppo/ratio_mean", "ppo/mean_past_1",
+        "loss/bounds")),
+    "updates_rejected_non_finite",
     "curriculum/level", "curriculum/difficulty", "terrain/level_mean",
     "predator/estimator/loss", "prey/estimator/loss",
     "predator/estimator/visibility_accuracy", "prey/estimator/visibility_accuracy",

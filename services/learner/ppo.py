@@ -43,9 +43,11 @@ class RolePPO:
     entropy_coef: float | None = None
     max_action_std: float | None = None
     """The role's own cap; `inf` lifts the shared one for this role."""
+    bounds_loss_coef: float | None = None
 
     def __post_init__(self):
-        for name, lowest_ok in (("learning_rate", False), ("entropy_coef", True), ("max_action_std", False)):
+        for name, lowest_ok in (("learning_rate", False), ("entropy_coef", True), ("max_action_std", False),
+                                ("bounds_loss_coef", True)):
             value = getattr(self, name)
             if value is None or (name == "max_action_std" and value == math.inf):  # a cap may be lifted
                 continue
@@ -91,6 +93,17 @@ class PPOConfig:
     prey wins 47% and 60% (RESULTS.md, issue 26). `inf` (or None) keeps the paper's unbounded
     std; a run resumed from before this default resumes capped unless it says `inf`."""
 
+    bounds_loss_coef: float = 0.0
+    """Weight of a penalty on action means past +-`bounds_loss_limit` (rl_games' `bounds_loss`,
+    IsaacGymEnvs' configs: sum over dims of (|mean| - limit)^2 where positive, averaged over
+    samples). The env clips actions to [-1, 1], so a mean past the clip changes nothing the robot
+    does while the log-probs in PPO's ratio still move with it. In this game's policies 58-81% of
+    the mean components sit past the clip, the median |mean| is 1.2-2.4 and grows with training
+    (benchmarks/action_bounds.py, RESULTS.md, issue 26). 0: off (the paper's PPO has none); not
+    yet chosen by a learning run."""
+    bounds_loss_limit: float = 1.1
+    """The soft bound of that penalty, just past the clip (rl_games' 1.1)."""
+
     predator: RolePPO = RolePPO()
     """[ppo.predator]: the predator's own values of the keys RolePPO names."""
     prey: RolePPO = RolePPO()
@@ -99,6 +112,10 @@ class PPOConfig:
     def __post_init__(self):
         if not (math.isfinite(self.behaviour_weight_cap) and self.behaviour_weight_cap >= 1.0):
             raise ValueError(f"ppo.behaviour_weight_cap must be finite and >= 1, got {self.behaviour_weight_cap}")
+        if not (math.isfinite(self.bounds_loss_coef) and self.bounds_loss_coef >= 0):
+            raise ValueError(f"ppo.bounds_loss_coef must be finite and >= 0, got {self.bounds_loss_coef}")
+        if not (math.isfinite(self.bounds_loss_limit) and self.bounds_loss_limit > 0):
+            raise ValueError(f"ppo.bounds_loss_limit must be finite and positive, got {self.bounds_loss_limit}")
         if self.target_kl is not None and not self.target_kl > 0:
             raise ValueError(f"ppo.target_kl must be positive (inf: no early stop), got {self.target_kl}")
         if self.target_kl == math.inf:
@@ -208,11 +225,16 @@ def ppo_loss(trainable, params, networks: PolicyNetworks, batch: Batch, cfg: PPO
     values = networks.value(p, batch.critic_obs)
     value_loss = 0.5 * jnp.sum(jnp.square(values - batch.returns), axis=-1).mean()
     entropy = gaussian_entropy(log_std).mean()
+    bounds_loss = jnp.sum(jnp.square(jnp.maximum(jnp.abs(mean) - cfg.bounds_loss_limit, 0.0)), axis=-1).mean()
     loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+    if cfg.bounds_loss_coef:
+        loss = loss + cfg.bounds_loss_coef * bounds_loss
     metrics = {
         "loss/policy": policy_loss,
         "loss/value": value_loss,
         "loss/entropy": entropy,
+        "loss/bounds": bounds_loss,
+        "ppo/mean_past_1": jnp.mean(jnp.abs(mean) > 1.0),  # the share of mean components past the env's clip
         "ppo/approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
         "ppo/clip_fraction": jnp.mean(jnp.abs(ratio - 1.0) > cfg.clip_ratio),
         "ppo/ratio_mean": ratio.mean(),

@@ -36,6 +36,9 @@ def test_a_window_shows_its_largest_kl_its_early_stops_and_its_own_dropped_updat
     assert medians["approx_kl"] == 0.02 and medians["kl_max"] == 0.45
     assert medians["early_stopped"] == 2 / 3
     assert medians["non_finite"] == 3
+    assert medians["mean_past_1"] is None  # a run from before the metric
+    rows[0]["prey/ppo/mean_past_1"], rows[1]["prey/ppo/mean_past_1"] = 0.6, 0.8
+    assert ppo_health.window_medians(rows, "prey")["mean_past_1"] == 0.7
     rows[2]["prey/ppo/approx_kl"] = float("nan")
     assert ppo_health.window_medians(rows, "prey")["kl_max"] != ppo_health.window_medians(rows, "prey")["kl_max"]  # NaN
     assert ppo_health.window_medians(rows[:1], "predator")["kl_max"] is None  # nothing for that role

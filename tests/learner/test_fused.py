@@ -77,6 +77,24 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     with pytest.raises(SystemExit, match="different games"):
         cross_play.main(["--predator", str(ckpt / "iter-00000003.predator.ckpt"), "--prey", str(other)])
 
+    # Where the policies' action means sit against the clip, from the same checkpoints.
+    import action_bounds
+
+    assert "prey/ppo/mean_past_1" in rows[1] and "predator/loss/bounds" in rows[1]
+    bounds = tmp_path / "bounds.json"
+    action_bounds.main(["--pair", str(ckpt / "iter-00000003.predator.ckpt"), str(ckpt / "iter-00000001.prey.ckpt"),
+                        "--num-envs", "2", "--steps", "3", "--json", str(bounds)])
+    (pair,) = json.loads(bounds.read_text())["pairs"]
+    for role in ("predator", "prey"):
+        shares = [pair[role][f"share_past_{t:g}"] for t in action_bounds.THRESHOLDS]
+        assert all(0 <= a <= 1 for a in shares) and shares == sorted(shares, reverse=True)
+        assert 0 < pair[role]["abs_mean_p50"] <= pair[role]["abs_mean_max"]
+        assert len(pair[role]["per_dim_abs_mean_p99"]) == 12  # one per joint
+    with pytest.raises(SystemExit, match="another game"):
+        action_bounds.main(["--pair", str(ckpt / "iter-00000003.predator.ckpt"), str(other)])
+    with pytest.raises(SystemExit, match="a prey checkpoint"):
+        action_bounds.main(["--pair", str(ckpt / "iter-00000001.prey.ckpt"), str(ckpt / "iter-00000001.prey.ckpt")])
+
 
 def test_a_log_line_sums_counts_and_averages_the_rest_over_its_window():
     import jax.numpy as jnp

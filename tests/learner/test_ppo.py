@@ -215,6 +215,33 @@ def test_a_ratio_past_float32_stays_finite(small):
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
 
 
+
+def test_the_bounds_loss_pulls_means_past_the_clip_back_and_is_off_by_default(small):
+    # Means pushed to +3 (past the env's clip at 1) on a batch with no advantage to follow: the
+    # policy loss gives the means no gradient, so only the bounds loss can move them.
+    networks, _, state = small
+    actor = state.params["actor"]
+    far_out = {**actor, "params": {**actor["params"], "Dense_3": {**actor["params"]["Dense_3"],
+                                                                  "bias": jnp.full((2,), 3.0)}}}
+    state = state.replace(params={**state.params, "actor": far_out})
+    traj, ends = _toy_update_inputs(networks, state)
+    traj.reward = jnp.zeros_like(traj.reward)
+
+    def abs_mean(s):
+        return float(jnp.abs(networks.distribution(policy_params(s.params), traj.actor_obs)[0]).mean())
+
+    start = abs_mean(state)
+    off, metrics = ppo.update(state, networks, traj, *ends, jax.random.PRNGKey(9), ppo.PPOConfig(target_kl=None))
+    assert float(metrics["ppo/mean_past_1"]) > 0.9 and float(metrics["loss/bounds"]) > 1.0  # logged either way
+    assert abs_mean(off) == pytest.approx(start, abs=1e-3)
+    on, _ = ppo.update(state, networks, traj, *ends, jax.random.PRNGKey(9),
+                       ppo.PPOConfig(target_kl=None, bounds_loss_coef=1.0))
+    assert abs_mean(on) < start - 0.05
+    assert ppo.PPOConfig(prey=ppo.RolePPO(bounds_loss_coef=0.5)).for_role("prey").bounds_loss_coef == 0.5
+    for bad in ({"bounds_loss_coef": -1.0}, {"bounds_loss_limit": 0.0}):
+        with pytest.raises(ValueError, match="bounds_loss"):
+            ppo.PPOConfig(**bad)
+
 class ToyTrajectory:
     """Attributes of a RoleTrajectory, for a one-step bandit-like problem."""
 

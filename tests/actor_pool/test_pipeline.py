@@ -258,10 +258,13 @@ def test_the_pool_plays_the_league_opponent_that_matchmaking_names(stack):
         while (target["id"], "pfsp") not in seen:
             assert time.monotonic() < deadline, f"no trajectory against the league opponent: {seen[-5:]}\n{logs(stack)}"
             time.sleep(0.5)
-        deadline = time.monotonic() + 120
+        # A result needs an episode to end inside one of the league assignment's rollouts (4 envs
+        # x 8 steps, two rollouts an assignment, every other assignment the predator's): on a
+        # loaded 2-core CI machine that once took over 120 s.
+        deadline = time.monotonic() + 300
         while not [m for m in client.matches(limit=1000, source="training") if m["prey_ckpt"] == target["id"]
                    and m["predator_ckpt"] != target["id"]]:
-            assert time.monotonic() < deadline, "no training result against the league opponent"
+            assert time.monotonic() < deadline, f"no training result against the league opponent\n{logs(stack)}"
             time.sleep(1.0)
         _, actors = statuses_of(stack)
         counters = actors[0]["counters"]

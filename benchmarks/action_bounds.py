@@ -62,19 +62,20 @@ def main(argv=None):
 
     import jax
     import numpy as np
+    import optax
 
     from services.common import checkpoint
     from sim.networks import networks_for, policy_params
     from sim.rollout import make_rollout
     from sim.scene import ROLES
 
-    first = checkpoint.metadata_of(args.pair[0][0])
-    for pair in args.pair:  # one env for every pair: all of them must come from its game
-        for path in pair:
-            version = checkpoint.metadata_of(path).get("sim_version")
-            if None not in (version, first.get("sim_version")) and version != first["sim_version"]:
-                raise SystemExit(f"{path} comes from another game ({version}) than {args.pair[0][0]} "
-                                 f"({first['sim_version']})")
+    metadata = {path: checkpoint.metadata_of(path) for pair in args.pair for path in pair}
+    first = metadata[args.pair[0][0]]
+    for path, meta in metadata.items():  # one env for every pair: all of them must come from its game
+        version = meta.get("sim_version")
+        if None not in (version, first.get("sim_version")) and version != first["sim_version"]:
+            raise SystemExit(f"{path} comes from another game ({version}) than {args.pair[0][0]} "
+                             f"({first['sim_version']})")
     section = env_section_of(first, args.config)
     env = section.make(args.num_envs)
     networks = networks_for(env)
@@ -86,9 +87,8 @@ def main(argv=None):
         paths = {"predator": predator, "prey": prey}
         params = {}
         for role, path in paths.items():
-            meta = checkpoint.metadata_of(path)
-            if meta.get("role", role) != role:
-                raise SystemExit(f"{path} is a {meta['role']} checkpoint, given as the {role}")
+            if metadata[path].get("role", role) != role:
+                raise SystemExit(f"{path} is a {metadata[path]['role']} checkpoint, given as the {role}")
             params[role] = checkpoint.policy_params_from_blob(template, pathlib.Path(path).read_bytes())
         key_reset, key_run = jax.random.split(jax.random.PRNGKey(args.seed))
         state = env.reset(key_reset, random_start=False)
@@ -97,9 +97,7 @@ def main(argv=None):
         for role in ROLES:
             mean, log_std = means(params[role], traj.roles[role].actor_obs)
             row[role] = {**mean_stats(mean), "action_std": float(np.exp(np.asarray(log_std)).mean()),
-                         "actor_params_norm": float(np.sqrt(sum(float(np.sum(np.square(x)))
-                                                                for x in jax.tree_util.tree_leaves(
-                                                                    params[role]["actor"]))))}
+                         "actor_params_norm": float(optax.tree_utils.tree_norm(params[role]["actor"]))}
         results.append(row)
         print(f"{pathlib.Path(predator).name} vs {pathlib.Path(prey).name}:")
         for role in ROLES:

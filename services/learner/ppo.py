@@ -293,7 +293,8 @@ def _keep_if(keep, old, new):
     return jax.tree_util.tree_map(lambda o, n: jnp.where(keep, o, n), old, new)
 
 
-def _all_finite(tree) -> jax.Array:
+def all_finite(tree) -> jax.Array:
+    """Every inexact leaf of `tree` is finite: a scalar bool (jit-safe)."""
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
@@ -356,7 +357,7 @@ def update(state: LearnerState, networks: PolicyNetworks, traj, terminated, trun
     # An update that left a NaN or inf anywhere (params, normaliser, optimiser moments) is
     # dropped whole: the state stays as it came, and `ppo/rejected_non_finite` says so. The
     # caller decides what else to skip (the learner service publishes nothing for it).
-    finite = _all_finite((state.params, state.opt_state))
+    finite = all_finite((state.params, state.opt_state))
     metrics["ppo/rejected_non_finite"] = 1.0 - finite.astype(jnp.float32)
     return _keep_if(~finite, before, state), metrics
 

@@ -118,12 +118,6 @@ def load_learner_file(path, overrides=None) -> LearnerFile:
     return load_sections(LearnerFile, path, overrides)
 
 
-def _finite(state: ppo.LearnerState) -> bool:
-    """Every float in the params and the optimizer state is finite."""
-    leaves = jax.tree_util.tree_leaves((state.params, state.opt_state))
-    return all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating))
-
-
 def params_message(role: str, state: ppo.LearnerState, version: int, checkpoint_id: str) -> bytes:
     return wire.encode(wire.Message(
         kind="params", role=role, arrays=wire.flatten_tree(jax.device_get(policy_params(state.params))),
@@ -203,7 +197,7 @@ class Learner:
         # finite one resumes instead. None at all is an error, not a fresh start.
         for path in reversed(files):
             state, metadata, _ = checkpoint.load(path, template)
-            if _finite(state):
+            if bool(ppo.all_finite((state.params, state.opt_state))):
                 log.info("resumed %s from %s (update %d)", self.role, path, int(state.update_step))
                 return state, metadata
             self.counters["resume_skipped_non_finite"] += 1

@@ -117,15 +117,8 @@ def test_the_decoupled_update_on_fresh_data_is_plain_ppo(small):
     # Acted with the learner's own params: proximal = behaviour, so the update the league's
     # learners run (on_policy=False) ends where the fused trainer's (on_policy=True) does.
     networks, cfg, state = small
-    T, B = 4, 16
-    k_obs, k_act, k_upd = jax.random.split(jax.random.PRNGKey(8), 3)
-    obs = jax.random.normal(k_obs, (T, B, networks.actor_obs_size))
-    critic = jnp.zeros((T, B, networks.critic_obs_size))
-    action, log_prob = networks.act(policy_params(state.params), obs, k_act)
-    traj = ToyTrajectory(actor_obs=obs, critic_obs=critic, action=action, log_prob=log_prob,
-                         reward=jnp.stack([-jnp.sum(action**2, -1)] + [jnp.zeros((T, B))] * 2, -1),
-                         final_critic_obs=critic, bootstrap_critic_obs=critic[0])
-    ends = (jnp.ones((T, B)), jnp.zeros((T, B)))
+    traj, ends = _toy_update_inputs(networks, state)
+    k_upd = jax.random.PRNGKey(9)
     plain, _ = ppo.update(state, networks, traj, *ends, k_upd, cfg, on_policy=True)
     decoupled, metrics = ppo.update(state, networks, traj, *ends, k_upd, cfg, on_policy=False)
     assert float(metrics["ppo/behaviour_kl"]) == pytest.approx(0.0, abs=1e-6)
@@ -136,6 +129,7 @@ def test_the_decoupled_update_on_fresh_data_is_plain_ppo(small):
 def test_behaviour_weight_cap_below_one_is_refused():
     with pytest.raises(ValueError, match="behaviour_weight_cap"):
         ppo.PPOConfig(behaviour_weight_cap=0.5)
+
 
 def test_target_kl_must_be_positive_and_inf_turns_it_off():
     with pytest.raises(ValueError, match="target_kl"):

@@ -3,7 +3,7 @@
 # Usage on the GPU machine: [WHEELS=.whl_train] bash benchmarks/gpu_session.sh <out-dir>
 # WHEELS names the carried wheel folder (default .whl). Build it here first, from the pins in
 # constraints.txt: `python3 benchmarks/gpu_wheels.py train|sim|league` writes .whl_<set>/
-# (train 20.7 MiB: the fused trainer, the A/B and outcomes; league 37.3 MiB: the service stack,
+# (train 20.7 MiB: the fused trainer, the A/B and outcomes; league 34.2 MiB: the service stack,
 # with Zenoh and mcap; sim: the env alone). tensorboardX is in train and league; without it a
 # run logs its JSON lines only, with a warning.
 set -uo pipefail

@@ -29,7 +29,11 @@ TRAIN = SIM + ("PyOpenGL", "tensorboardX")
 # The services on the card (the dashboard stays on the CPU: Rerun cannot travel). Zenoh for
 # transport; mcap with Foxglove's protobuf schemas (and the compressors mcap writes with) for
 # the evaluator's recordings.
-LEAGUE = TRAIN + ("eclipse-zenoh", "mcap", "mcap-protobuf-support", "foxglove-schemas-protobuf", "zstandard", "lz4")
+# No PyOpenGL: nothing in the stack renders, and mujoco imports without it (its GL context is
+# a placeholder until used); its 3.2 MB let the league's hour-state travel beside the wheels in
+# one call.
+LEAGUE = SIM + ("tensorboardX", "eclipse-zenoh", "mcap", "mcap-protobuf-support", "foxglove-schemas-protobuf",
+                "zstandard", "lz4")
 SETS = {"sim": SIM, "train": TRAIN, "league": LEAGUE}
 
 # The GPU machine: x86-64 Linux, CPython 3.12.

@@ -37,6 +37,12 @@ for part in "$from"/league.tar.part*; do
   used=$((used + size))
 done
 echo "$n call(s), each within ~30 s of the last, on one warm machine:"
+if (( n > 1 )) && [[ -d benchmarks/runs ]]; then
+  # The evidence under benchmarks/runs is most of the tree and nothing on the card reads it.
+  runs=$(du -sb benchmarks/runs | cut -f1)
+  echo "  (the tree is $((tree / 1048576)) MiB, benchmarks/runs $((runs / 1048576)) MiB of it: moved out of the" \
+       "checkout for the calls, e.g. mv benchmarks/runs /tmp/runs_aside, and back after, fewer calls may do)"
+fi
 echo "  1. carry $wheels .league_carry_1:"
 echo "     WHEELS=$wheels bash benchmarks/gpu_session.sh \$OUT && bash benchmarks/league_chunk.sh receive .league_carry_1"
 for ((k = 2; k <= n; k++)); do

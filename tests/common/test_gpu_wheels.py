@@ -1,7 +1,9 @@
 """The wheel sets a device call carries (benchmarks/gpu_wheels.py) take their versions from
 constraints.txt, so the card runs what the pins say."""
 
+import os
 import pathlib
+import subprocess
 import sys
 
 import pytest
@@ -18,7 +20,19 @@ def test_every_set_is_pinned_and_each_larger_set_holds_the_smaller():
         reqs = gpu_wheels.requirements(name, pinned)
         assert all("==" in r for r in reqs)
     assert "mujoco-mjx==3.17.0" in gpu_wheels.requirements("sim", pinned)
-    assert set(gpu_wheels.SIM) <= set(gpu_wheels.TRAIN) <= set(gpu_wheels.LEAGUE)
+    assert set(gpu_wheels.SIM) <= set(gpu_wheels.TRAIN)
+    assert set(gpu_wheels.SIM) | {"tensorboardX"} <= set(gpu_wheels.LEAGUE)
+
+
+def test_the_league_set_leaves_pyopengl_out_because_nothing_on_the_card_needs_it():
+    # The service stack never renders, and mujoco (with mjx and brax) imports with OpenGL absent:
+    # that is what lets the league's state ride in one call beside the wheels.
+    assert "PyOpenGL" not in gpu_wheels.LEAGUE
+    blocked = "import sys; sys.modules['OpenGL'] = None; import mujoco, mujoco.mjx, brax; print(mujoco.__version__)"
+    done = subprocess.run([sys.executable, "-c", blocked], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-1] == "4.0.1"  # (mjx prints that warp is absent first)
 
 
 def test_a_package_without_a_pin_is_named(tmp_path):

@@ -9,6 +9,7 @@
 #   pair, e      two arms, for a call with less device time left;
 #   f, g         four arms against the capped default, SEEDS default 0 (g: the predator's finish);
 #   h            three arms against the capped default: rl_games' bounds loss on the action means;
+#   i            four arms against the capped default: a catch worth more than the chase it ends;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -117,6 +118,22 @@ set_g=(--arm capped
 set_h=(--arm capped
        --arm bounds_0.01 ppo.bounds_loss_coef=0.01
        --arm bounds_0.001 ppo.bounds_loss_coef=0.001)
+# Set i, against the capped default (2026-12-24, benchmarks/catch_incentive.py on the league's
+# 1298 / 1290): a catch ends the predator's reward stream, which is never negative (the `1 +`
+# baseline, and only_positive_rewards clips the dense part at 0), and pays it catch x dt x (T-t)/T:
+# 50 x 0.02 x ~0.5 = 0.5. Its critic values going on at 28-30 where it is 0.55-1.0 m from the prey,
+# 57-60 times the catch; it spent 16% of its steps there and caught 3 times in 128 episodes. Make
+# the catch worth more than the chase: 5000 pays 100 x (T-t)/T; without the baseline the chase is
+# worth less, so 2500 (50 x (T-t)/T) may do; or every sparse event at the paper's Appendix B
+# weight paid once rather than per second (x 50 = 1 / dt: catch 50, survival 50, caught -10,
+# safe zone 1000, falls -10 per event).
+# shellcheck disable=SC2046,SC2086
+set_i=(--arm capped
+       --arm catch_5000 env.reward.predator.catch=5000.0
+       --arm catch_2500_no_baseline env.reward.predator.catch=2500.0 env.reward.predator.instinct_baseline=0.0
+       --arm sparse_per_event env.reward.predator.catch=2500.0 env.reward.predator.fall=-500.0
+             env.reward.prey.caught=-500.0 env.reward.prey.survival=2500.0 env.reward.prey.safe_zone=50000.0
+             env.reward.prey.fall=-500.0)
 set_league_baseline=(--arm same_era)
 uncapped=(ppo.max_action_std=inf)
 case $set_name in
@@ -128,11 +145,12 @@ case $set_name in
   f) arms=("${set_f[@]}") seeds=${seeds:-0} uncapped=() ;;
   g) arms=("${set_g[@]}") seeds=${seeds:-0} uncapped=() ;;
   h) arms=("${set_h[@]}") seeds=${seeds:-0} uncapped=() ;;
+  i) arms=("${set_i[@]}") seeds=${seeds:-0} uncapped=() ;;
   league_baseline) arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, g, h, league_baseline, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, g, h, i, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

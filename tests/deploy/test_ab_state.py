@@ -165,7 +165,7 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "none"))
     script = wrapper_copy(tmp_path, tmp_path)
     loaded = {}
-    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "league_baseline", "a", "b"):
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "league_baseline", "a", "b"):
         run = bash(script, set_name, tmp_path / "out", 300, cwd=ROOT, env=env)
         assert run.returncode == 0, run.stderr
         argv = record.read_text().split("\n")[:-1]
@@ -184,4 +184,15 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert g["catch_150"].env.reward.predator.catch == 150.0
     assert g["capped_lambda_0.5"].env.reward.prey.instinct_lambda_s_per_m == 0.5
     assert all(cfg.ppo.max_action_std == 1.2 for cfg in g.values())  # against the capped default
+    i = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("i/")}
+    assert sorted(i) == ["capped", "catch_2500_no_baseline", "catch_5000", "sparse_per_event"]
+    assert i["catch_5000"].env.reward.predator.catch == 5000.0
+    assert i["catch_5000"].env.reward.predator.instinct_baseline == 1.0
+    assert i["catch_2500_no_baseline"].env.reward.predator.instinct_baseline == 0.0
+    per_event = i["sparse_per_event"].env.reward
+    assert (per_event.predator.catch, per_event.predator.fall) == (2500.0, -500.0)  # 50 x Appendix B (and our fall)
+    assert (per_event.prey.caught, per_event.prey.survival, per_event.prey.safe_zone, per_event.prey.fall) == (
+        -500.0, 2500.0, 50000.0, -500.0)
+    assert all(cfg.ppo.max_action_std == 1.2 for cfg in i.values())
+    assert loaded["h/bounds_0.01"].ppo.bounds_loss_coef == 0.01
     assert loaded["d/std_cap_1.2"].ppo.max_action_std == 1.2 and loaded["d/no_action_clip"].ppo.max_action_std is None

@@ -95,6 +95,23 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     with pytest.raises(SystemExit, match="a prey checkpoint"):
         action_bounds.main(["--pair", str(ckpt / "iter-00000001.prey.ckpt"), str(ckpt / "iter-00000001.prey.ckpt")])
 
+    # What a catch pays the predator against its critic's value of going on, from the same pair.
+    import catch_incentive
+
+    incentive = tmp_path / "incentive.json"
+    catch_incentive.main(["--pair", str(ckpt / "iter-00000003.predator.ckpt"), str(ckpt / "iter-00000001.prey.ckpt"),
+                          "--num-envs", "2", "--steps", "3", "--json", str(incentive)])
+    report = json.loads(incentive.read_text())
+    (pair,) = report["pairs"]
+    assert report["catch_weight"] == 50.0 and report["dt"] == pytest.approx(0.02)
+    table = pair["predator"]["by_distance"]
+    assert sum(r["steps"] for r in table) == 2 * 3 - pair["episodes_ended"]
+    for r in table:
+        if r["steps"]:  # early in the episode a catch pays nearly its whole weight x dt
+            assert 0.9 < r["catch_pay"] <= 1.0 and r["value"] == r["value"]  # finite
+    with pytest.raises(SystemExit, match="a prey checkpoint"):
+        catch_incentive.main(["--pair", str(ckpt / "iter-00000001.prey.ckpt"), str(ckpt / "iter-00000001.prey.ckpt")])
+
 
 def test_a_log_line_sums_counts_and_averages_the_rest_over_its_window():
     import jax.numpy as jnp

@@ -1,0 +1,197 @@
+"""What a catch is worth to the predator, against what it ends (issue 26: why the prey wins).
+
+    python3 benchmarks/catch_incentive.py --pair PREDATOR.ckpt PREY.ckpt [--pair ...] \\
+        [--num-envs 128] [--steps 1000] [--json out.json]
+
+A catch ends the episode. It pays the predator `catch` x dt x time-to-go (50 x 0.02 x (T - t)/T
+by default: at most 1.0), and after it the predator's reward stream stops. That stream is never
+negative: the instinct term carries the `1 +` baseline, and Appendix B's only_positive_rewards
+clips the dense part at 0. So a catch pays off only where it is worth more than the predator's
+own value of going on, V(s). This reads both off a pair of learner checkpoints (which hold the
+critic; league blobs do not): each pair plays `--steps` sampled policy steps from fresh resets,
+and for every step that did not end the episode it bins, by the robots' planar distance, the
+predator's value of the state it reached (the sum of its three heads) against the catch it would
+have been paid there. A ratio V / catch above 1 near the capture radius (0.55 m) says the
+critic prefers the chase to the catch. The prey's value is shown beside it: for the prey the
+same end is a loss (its caught penalty plus V).
+
+The value is checked against the returns the rollout itself paid (the discounted sum of the
+rewards to the episode's end or the rollout's, bootstrapped there with V): `return` beside `V`.
+Checkpoints: a learner's `step-*.ckpt` or a fused trainer's `iter-*.<role>.ckpt`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.cross_play import env_section_of  # noqa: E402
+
+DISTANCE_BINS_M = (0.55, 0.8, 1.0, 1.5, 2.0, 3.0, 5.0, float("inf"))
+
+
+def discounted_returns(rewards, ended, bootstrap, gamma):
+    """rewards [T, B], ended [T, B] (the step ended its episode: no value after it), bootstrap [B]
+    (V after the last step) -> [T, B] the discounted return from each step's reward on."""
+    import numpy as np
+
+    out = np.zeros_like(rewards)
+    carry = bootstrap.astype(rewards.dtype)
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        carry = rewards[t] + gamma * np.where(ended[t], 0.0, carry)
+        out[t] = carry
+    return out
+
+
+def episode_steps_done(done, start=0):
+    """done [T, B] -> [T, B] the policy steps each lane's episode has run after each step (1 after
+    its first step; the step that ends an episode counts in it)."""
+    import numpy as np
+
+    steps = np.zeros(done.shape, np.int64)
+    current = np.full(done.shape[1], start, np.int64)
+    for t in range(done.shape[0]):
+        current = current + 1
+        steps[t] = current
+        current = np.where(done[t], 0, current)
+    return steps
+
+
+def binned(distance, columns: dict, bins=DISTANCE_BINS_M) -> list[dict]:
+    """Rows per distance bin [lo, hi): the count and each column's mean."""
+    rows = []
+    for lo, hi in zip((0.0,) + bins[:-1], bins):
+        mask = (distance >= lo) & (distance < hi)
+        n = int(mask.sum())
+        row = {"distance_m": [lo, hi], "steps": n}
+        for name, values in columns.items():
+            row[name] = float(values[mask].mean()) if n else None
+        rows.append(row)
+    return rows
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pair", nargs=2, action="append", required=True, metavar=("PREDATOR", "PREY"),
+                        help="a predator's and a prey's learner checkpoint; repeat for more pairs")
+    parser.add_argument("--num-envs", type=int, default=128)
+    parser.add_argument("--steps", type=int, default=1000, help="policy steps per pair (an episode is 1000)")
+    parser.add_argument("--gamma", type=float, default=0.99, help="the discount of the returns shown beside V")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--config", help="take [env] from this profile instead of the first predator's checkpoint")
+    parser.add_argument("--json")
+    args = parser.parse_args(argv)
+    if args.num_envs < 1 or args.steps < 1:
+        parser.error("--num-envs and --steps must be at least 1")
+    if not 0.0 < args.gamma <= 1.0:
+        parser.error("--gamma must be in (0, 1]")
+    for pair in args.pair:
+        for path in pair:
+            if not pathlib.Path(path).is_file():
+                parser.error(f"{path}: no such file")
+
+    import jax
+    import numpy as np
+
+    from services.common import checkpoint
+    from sim.networks import networks_for
+    from sim.outcome import Outcome
+    from sim.rollout import make_rollout
+    from sim.scene import ROLES
+
+    metadata = {path: checkpoint.metadata_of(path) for pair in args.pair for path in pair}
+    first = metadata[args.pair[0][0]]
+    for path, meta in metadata.items():
+        version = meta.get("sim_version")
+        if None not in (version, first.get("sim_version")) and version != first["sim_version"]:
+            raise SystemExit(f"{path} comes from another game ({version}) than {args.pair[0][0]} "
+                             f"({first['sim_version']})")
+    section = env_section_of(first, args.config)
+    env = section.make(args.num_envs)
+    networks = networks_for(env)
+    template = networks.init(jax.random.PRNGKey(0))  # actor and critic, with their normalisers
+    wanted = {k: template[k] for k in ("actor", "actor_normalizer", "critic", "critic_normalizer")}
+    rollout = jax.jit(make_rollout(env, networks, args.steps))
+    value = jax.jit(lambda p, x: networks.value(p, x))
+    dt = env.ctrl_dt_s if env.config.reward.scale_by_dt else 1.0
+    catch_weight = env.config.reward.predator.catch
+    caught_weight = env.config.reward.prey.caught
+    episode = env.config.episode_steps
+    results = []
+    for predator, prey in args.pair:
+        paths = {"predator": predator, "prey": prey}
+        params = {}
+        for role, path in paths.items():
+            if metadata[path].get("role", role) != role:
+                raise SystemExit(f"{path} is a {metadata[path]['role']} checkpoint, given as the {role}")
+            try:
+                params[role] = checkpoint.policy_params_from_blob(wanted, pathlib.Path(path).read_bytes())
+            except checkpoint.CheckpointError as err:
+                raise SystemExit(f"{path}: {err} (a league blob holds no critic: give a learner checkpoint)")
+        key_reset, key_run = jax.random.split(jax.random.PRNGKey(args.seed))
+        state = env.reset(key_reset, random_start=False)
+        _, traj = rollout(params, state, key_run)
+        terminated = np.asarray(traj.terminated) > 0
+        done = terminated | (np.asarray(traj.truncated) > 0)
+        outcome = np.asarray(traj.outcome)
+        distance = np.asarray(traj.metrics["distance_m"])
+        time_to_go = (episode - episode_steps_done(done)) / episode  # after each step, as the env pays it
+        going_on = ~done
+        row = {"predator": str(predator), "prey": str(prey), "episodes_ended": int(done.sum()),
+               "caught": int((outcome == Outcome.CAUGHT).sum())}
+        for role in ROLES:
+            t = traj.roles[role]
+            v_next = np.asarray(value(params[role], t.final_critic_obs)).sum(-1)  # V of the state each step reached
+            v_before = np.asarray(value(params[role], t.critic_obs)).sum(-1)
+            bootstrap = np.asarray(value(params[role], t.bootstrap_critic_obs)).sum(-1)
+            rewards = np.asarray(t.reward).sum(-1)
+            returns = discounted_returns(rewards, terminated, bootstrap, args.gamma)
+            # The return from the next step on, for the steps that went on (what V(s') predicts).
+            next_returns = np.concatenate([returns[1:], bootstrap[None]], 0)
+            columns = {"value": v_next, "return": next_returns}
+            if role == "predator":
+                columns["catch_pay"] = catch_weight * dt * time_to_go
+            else:
+                columns["caught_pay"] = np.full_like(v_next, caught_weight * dt)
+            table = binned(distance[going_on], {k: v[going_on] for k, v in columns.items()})
+            caught = outcome == Outcome.CAUGHT
+            row[role] = {
+                "by_distance": table,
+                "at_catches": {  # the step that ended in a catch: the value before it, the reward it paid
+                    "n": int(caught.sum()),
+                    "value_before": float(v_before[caught].mean()) if caught.any() else None,
+                    "reward": float(rewards[caught].mean()) if caught.any() else None,
+                },
+                "mean_reward_per_step": float(rewards[~done].mean()),
+            }
+        results.append(row)
+        print(f"{pathlib.Path(predator).name} vs {pathlib.Path(prey).name}: {row['episodes_ended']} episodes "
+              f"ended, {row['caught']} caught; predator mean reward {row['predator']['mean_reward_per_step']:.3f} "
+              f"a step, prey {row['prey']['mean_reward_per_step']:.3f}")
+        print("  distance m   | steps  | predator V  return  catch pays  V/catch | prey V  return")
+        for p_row, q_row in zip(row["predator"]["by_distance"], row["prey"]["by_distance"]):
+            lo, hi = p_row["distance_m"]
+            if not p_row["steps"]:
+                continue
+            ratio = p_row["value"] / p_row["catch_pay"] if p_row["catch_pay"] else float("inf")
+            print(f"  {lo:4.2f}-{hi:<6.2f} | {p_row['steps']:6d} | {p_row['value']:9.2f} {p_row['return']:7.2f} "
+                  f"{p_row['catch_pay']:10.3f} {ratio:8.1f} | {q_row['value']:6.2f} {q_row['return']:7.2f}")
+        c = row["predator"]["at_catches"]
+        if c["n"]:
+            print(f"  at the {c['n']} catches: predator V before {c['value_before']:.2f}, paid {c['reward']:.3f}; "
+                  f"prey V before {row['prey']['at_catches']['value_before']:.2f}, "
+                  f"paid {row['prey']['at_catches']['reward']:.3f}")
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(
+            {"num_envs": args.num_envs, "steps": args.steps, "seed": args.seed, "gamma": args.gamma,
+             "game": env.config.sim_version, "dt": dt, "catch_weight": catch_weight, "pairs": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,36 @@
+"""benchmarks/catch_incentive.py's arithmetic: the returns it checks the critic against, the
+episode clock it prices a catch by, and its distance bins."""
+
+import sys
+
+import numpy as np
+import pytest
+
+from tests.league_db.conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import catch_incentive  # noqa: E402
+
+
+def test_returns_discount_to_the_end_of_each_episode_and_bootstrap_the_rollouts_tail():
+    rewards = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]])
+    ended = np.array([[False, False], [True, False], [False, False]])  # lane 0's episode ends at step 1
+    bootstrap = np.array([10.0, 10.0])
+    got = catch_incentive.discounted_returns(rewards, ended, bootstrap, gamma=0.5)
+    assert got[:, 0].tolist() == [1.0 + 0.5 * 2.0, 2.0, 3.0 + 0.5 * 10.0]  # nothing crosses the end
+    assert got[:, 1].tolist() == [1 + 0.5 * (1 + 0.5 * (1 + 5.0)), 1 + 0.5 * (1 + 5.0), 1 + 5.0]
+
+
+def test_the_episode_clock_restarts_after_every_end():
+    done = np.array([[False], [True], [False], [False], [True], [False]])
+    assert catch_incentive.episode_steps_done(done)[:, 0].tolist() == [1, 2, 1, 2, 3, 1]
+
+
+def test_bins_count_each_step_once_and_leave_empty_bins_without_a_mean():
+    distance = np.array([0.6, 0.7, 1.2, 9.0])
+    rows = catch_incentive.binned(distance, {"value": np.array([1.0, 3.0, 5.0, 7.0])})
+    assert sum(r["steps"] for r in rows) == 4
+    by_lo = {r["distance_m"][0]: r for r in rows}
+    assert by_lo[0.55]["steps"] == 2 and by_lo[0.55]["value"] == pytest.approx(2.0)
+    assert by_lo[1.0]["value"] == 5.0 and by_lo[5.0]["value"] == 7.0
+    assert by_lo[0.0]["steps"] == 0 and by_lo[0.0]["value"] is None

@@ -12,7 +12,8 @@ critic; league blobs do not): each pair plays `--steps` sampled policy steps fro
 and for every step that did not end the episode it bins, by the robots' planar distance, the
 predator's value of the state it reached (the sum of its three heads) against the catch it would
 have been paid there. A ratio V / catch above 1 near the capture radius (0.55 m) says the
-critic prefers the chase to the catch. The prey's value is shown beside it: for the prey the
+critic prefers the chase to the catch. V is also shown by head (shaping, sparse events,
+regularization): the shaping head holds the chase's worth, the `1 +` baseline's part included. The prey's value is shown beside it: for the prey the
 same end is a loss (its caught penalty plus V).
 
 The value is checked against the returns the rollout itself paid (the discounted sum of the
@@ -99,7 +100,7 @@ def main(argv=None):
     import numpy as np
 
     from services.common import checkpoint
-    from sim.networks import networks_for
+    from sim.networks import VALUE_HEADS, networks_for
     from sim.outcome import Outcome
     from sim.rollout import make_rollout
     from sim.scene import ROLES
@@ -146,14 +147,16 @@ def main(argv=None):
                "caught": int((outcome == Outcome.CAUGHT).sum())}
         for role in ROLES:
             t = traj.roles[role]
-            v_next = np.asarray(value(params[role], t.final_critic_obs)).sum(-1)  # V of the state each step reached
+            heads_next = np.asarray(value(params[role], t.final_critic_obs))  # [T, B, 3] of the state each step reached
+            v_next = heads_next.sum(-1)
             v_before = np.asarray(value(params[role], t.critic_obs)).sum(-1)
             bootstrap = np.asarray(value(params[role], t.bootstrap_critic_obs)).sum(-1)
             rewards = np.asarray(t.reward).sum(-1)
             returns = discounted_returns(rewards, terminated, bootstrap, args.gamma)
             # The return from the next step on, for the steps that went on (what V(s') predicts).
             next_returns = np.concatenate([returns[1:], bootstrap[None]], 0)
-            columns = {"value": v_next, "return": next_returns}
+            columns = {"value": v_next, "return": next_returns,
+                       **{f"value_{head}": heads_next[..., i] for i, head in enumerate(VALUE_HEADS)}}
             if role == "predator":
                 columns["catch_pay"] = catch_weight * dt * time_to_go
             else:
@@ -181,6 +184,11 @@ def main(argv=None):
             ratio = p_row["value"] / p_row["catch_pay"] if p_row["catch_pay"] else float("inf")
             print(f"  {lo:4.2f}-{hi:<6.2f} | {p_row['steps']:6d} | {p_row['value']:9.2f} {p_row['return']:7.2f} "
                   f"{p_row['catch_pay']:10.3f} {ratio:8.1f} | {q_row['value']:6.2f} {q_row['return']:7.2f}")
+        print("  the predator's V by head (" + " / ".join(VALUE_HEADS) + "):")
+        for p_row in row["predator"]["by_distance"]:
+            if p_row["steps"]:
+                lo, hi = p_row["distance_m"]
+                print(f"  {lo:4.2f}-{hi:<6.2f} | " + " / ".join(f"{p_row['value_' + h]:6.2f}" for h in VALUE_HEADS))
         c = row["predator"]["at_catches"]
         if c["n"]:
             print(f"  at the {c['n']} catches: predator V before {c['value_before']:.2f}, paid {c['reward']:.3f}; "

@@ -126,7 +126,9 @@ set_h=(--arm capped
 # the catch worth more than the chase: 5000 pays 100 x (T-t)/T; without the baseline the chase is
 # worth less, so 2500 (50 x (T-t)/T) may do; or every sparse event at the paper's Appendix B
 # weight paid once rather than per second (x 50 = 1 / dt: catch 50, survival 50, caught -10,
-# safe zone 1000, falls -10 per event).
+# safe zone 1000, falls -10 per event). Read each arm's actor KL and clip fraction beside its
+# outcomes: one optimiser clips actor and critic by one global norm (as rsl_rl does), so a larger
+# sparse return (a larger value loss) also shortens the actor's steps.
 # shellcheck disable=SC2046,SC2086
 set_i=(--arm capped
        --arm catch_5000 env.reward.predator.catch=5000.0

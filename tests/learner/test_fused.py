@@ -108,7 +108,9 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     assert sum(r["steps"] for r in table) == 2 * 3 - pair["episodes_ended"]
     for r in table:
         if r["steps"]:  # early in the episode a catch pays nearly its whole weight x dt
-            assert 0.9 < r["catch_pay"] <= 1.0 and r["value"] == r["value"]  # finite
+            assert 0.9 < r["catch_pay"] <= 1.0
+            heads = [r[f"value_{h}"] for h in ("shaping", "sparse", "regularization")]
+            assert r["value"] == pytest.approx(sum(heads), rel=1e-5, abs=1e-5)  # V is the heads' sum
     with pytest.raises(SystemExit, match="a prey checkpoint"):
         catch_incentive.main(["--pair", str(ckpt / "iter-00000001.prey.ckpt"), str(ckpt / "iter-00000001.prey.ckpt")])
 

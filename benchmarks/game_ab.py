@@ -15,6 +15,9 @@ Training stops (SIGINT: each trainer writes its last checkpoint pair) when the b
 evaluation reserve has passed. Then every run's pair at the largest iteration that *all* runs
 reached (checkpoints are `--checkpoint-every` apart) plays `--episodes` whole episodes from fresh
 resets (`checkpoint_outcomes.py`), so the arms compare at equal iterations and env-steps.
+`--catch-incentive-envs N` then reads each pair's critic with `catch_incentive.py` (N lanes, one
+episode each): the predator's value just outside the capture radius against what a catch pays,
+in the summary as `catch_incentive` per run (after the episodes, so budget the reserve for both).
 
 Writes OUT/summary.json (per run and pooled per arm: outcome counts, rates with 95% Wilson
 intervals, mean speeds, the trainer's metrics at the common iteration) and OUT/<arm>_s<seed>/
@@ -106,6 +109,52 @@ def resume_point(run_dir: pathlib.Path, command: dict, resume: bool) -> int:
     return max(reached)
 
 
+NEAR_M = (0.55, 1.0)
+"""Just outside the capture radius: where a predator that prices a catch below its chase hovers."""
+
+
+def near_capture(report: dict) -> dict:
+    """catch_incentive.py's one pair -> the predator's steps-weighted V and catch pay over NEAR_M, and
+    the share of its steps there."""
+    rows = report["predator"]["by_distance"]
+    total = sum(r["steps"] for r in rows)
+    near = [r for r in rows if r["steps"] and NEAR_M[0] <= r["distance_m"][0] and r["distance_m"][1] <= NEAR_M[1]]
+    n = sum(r["steps"] for r in near)
+    value = sum(r["value"] * r["steps"] for r in near) / n if n else None
+    pay = sum(r["catch_pay"] * r["steps"] for r in near) / n if n else None
+    return {"near_share": n / total if total else 0.0, "value": value, "catch_pay": pay,
+            "value_per_catch": value / pay if n and pay else None,
+            "caught": report["caught"], "episodes_ended": report["episodes_ended"]}
+
+
+def run_catch_incentive(out: pathlib.Path, names: list[str], iteration: int, num_envs: int, steps: int,
+                        env: dict, deadline: float) -> dict[str, dict]:
+    """benchmarks/catch_incentive.py on each run's pair at `iteration`, side by side, killed at the
+    deadline -> {run: near_capture(...)} for those that finished."""
+    procs = {}
+    for name in names:
+        ckpt = out / name / "checkpoints"
+        cmd = [sys.executable, "benchmarks/catch_incentive.py", "--pair", str(ckpt / f"iter-{iteration:08d}.predator.ckpt"),
+               str(ckpt / f"iter-{iteration:08d}.prey.ckpt"), "--num-envs", str(num_envs), "--steps", str(steps),
+               "--json", str(out / name / "catch_incentive.json")]
+        log = open(out / name / "catch_incentive.log", "w")
+        procs[name] = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                       start_new_session=True)
+    found = {}
+    for name, p in procs.items():
+        try:
+            p.wait(timeout=max(1.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+            print(f"{name}: catch_incentive.py did not finish before the budget's end", flush=True)
+        path = out / name / "catch_incentive.json"
+        if p.returncode == 0 and path.is_file():
+            (pair,) = json.loads(path.read_text())["pairs"]
+            found[name] = near_capture(pair)
+    return found
+
+
 def stop_all(procs: dict[str, subprocess.Popen], grace_s: float) -> None:
     for p in procs.values():
         if p.poll() is None:
@@ -169,6 +218,10 @@ def main(argv=None) -> int:
     parser.add_argument("--max-iterations", type=int, default=100000,
                         help="stop each run here (e.g. another call's common iteration, for equal iterations)")
     parser.add_argument("--episodes", type=int, default=1024, help="whole episodes per run (one per lane)")
+    parser.add_argument("--catch-incentive-envs", type=int, default=0,
+                        help="after the episodes, this many lanes of benchmarks/catch_incentive.py on each run's "
+                             "pair (the predator's value of going on against what a catch pays it); 0: off")
+    parser.add_argument("--catch-incentive-steps", type=int, default=1000, help="policy steps of each such lane")
     parser.add_argument("--mps", action="store_true", help="run the processes under a CUDA MPS daemon of their own")
     parser.add_argument("--memory", type=float, default=0.9, help="the share of the card's memory all runs split")
     parser.add_argument("--resume", action="store_true",
@@ -182,6 +235,8 @@ def main(argv=None) -> int:
     for kv in args.common:
         if "=" not in kv:
             parser.error(f"--common {kv!r} is not SECTION.KEY=VALUE")
+    if args.catch_incentive_envs < 0 or args.catch_incentive_steps < 1:
+        parser.error("--catch-incentive-envs must be >= 0 and --catch-incentive-steps >= 1")
     if args.budget_s <= args.eval_reserve_s + 60:
         parser.error("--budget-s must leave at least 60 s of training beyond --eval-reserve-s")
     out = pathlib.Path(args.out)
@@ -237,6 +292,7 @@ def main(argv=None) -> int:
         print(f"training stopped at {train_s:.0f} s; exits {exits}; common iteration {iteration}", flush=True)
 
         outcomes: dict[str, dict] = {}
+        incentives: dict[str, dict] = {}
         if iteration is not None:
             eval_procs = {}
             for name in runs:
@@ -257,6 +313,9 @@ def main(argv=None) -> int:
                 path = out / name / "outcomes.json"
                 if p.returncode == 0 and path.is_file():
                     outcomes[name] = json.loads(path.read_text())
+            if args.catch_incentive_envs:
+                incentives = run_catch_incentive(out, list(outcomes), iteration, args.catch_incentive_envs,
+                                                 args.catch_incentive_steps, env, deadline)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -271,6 +330,7 @@ def main(argv=None) -> int:
             "last_iteration": max(reached[name]) if reached[name] else 0,
             "metrics_at_common": None if iteration is None else metrics_at(out / name, iteration),  # with env_steps
             "outcomes": outcomes.get(name),
+            "catch_incentive": incentives.get(name),
         }
     for arm in arms:
         done = [outcomes[f"{arm}_s{s}"] for s in args.seeds if f"{arm}_s{s}" in outcomes]
@@ -292,6 +352,10 @@ def main(argv=None) -> int:
               f"{pw['ci95'][0]:6.3f}-{pw['ci95'][1]:5.3f} {s['planar_speed_mps']['predator']:6.2f} "
               f"{s['planar_speed_mps']['prey']:6.2f} {fmt(s['action_std']['predator']):>8s} {fmt(s['action_std']['prey']):>8s}"
               f"  per seed {['%.2f' % x for x in s['prey_win_per_seed']]}")
+    for name, near in incentives.items():
+        print(f"{name}: within {NEAR_M[0]}-{NEAR_M[1]} m of the prey {near['near_share']:.3f} of the predator's steps, "
+              f"its V there {fmt(near['value'])} against a catch's {fmt(near['catch_pay'])} "
+              f"(V / catch {fmt(near['value_per_catch'])}); {near['caught']} caught in {near['episodes_ended']} episodes")
     if args.pack:
         pack(out, args.pack)
         print(f"packed {args.pack}: {os.path.getsize(args.pack)} bytes")

@@ -169,6 +169,9 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
         run = bash(script, set_name, tmp_path / "out", 300, cwd=ROOT, env=env)
         assert run.returncode == 0, run.stderr
         argv = record.read_text().split("\n")[:-1]
+        reads_the_critic = argv[argv.index("--catch-incentive-envs") + 1]
+        reserve = argv[argv.index("--eval-reserve-s") + 1]
+        assert (reads_the_critic, reserve) == (("128", "200") if set_name == "i" else ("0", "130")), set_name
         common = argv[argv.index("--common") + 1:argv.index("--arm")]
         end = argv.index("--pack")
         starts = [i for i, a in enumerate(argv) if a == "--arm"]

@@ -46,8 +46,12 @@ def test_an_arm_trains_plays_whole_episodes_at_the_common_iteration_packs_withou
         game_ab.main(args(4, "--arm", *arm))
     with pytest.raises(SystemExit, match="other settings .overrides"):
         game_ab.main(args(4, "--resume", "--arm", *arm, "ppo.entropy_coef=0.001"))
-    assert game_ab.main(args(4, "--resume", "--arm", *arm)) == 0
+    assert game_ab.main(args(4, "--resume", "--catch-incentive-envs", "2", "--catch-incentive-steps", "3",
+                             "--arm", *arm)) == 0
     summary = json.loads((out / "summary.json").read_text())
+    near = summary["runs"]["isaaclab_motor_capped_s0"]["catch_incentive"]  # the pair at 4, read by its critic
+    assert near is not None and 0.0 <= near["near_share"] <= 1.0 and near["episodes_ended"] >= near["caught"] >= 0
+    assert (out / "isaaclab_motor_capped_s0" / "catch_incentive.json").is_file()
     assert summary["common_iteration"] == 4 and summary["runs"]["isaaclab_motor_capped_s0"]["last_iteration"] == 4
     command = json.loads((out / "isaaclab_motor_capped_s0" / "command.json").read_text())
     assert "--resume" in command["argv"]
@@ -79,3 +83,20 @@ def test_the_ab_table_lists_every_run_with_its_counts_and_the_std_up_to_the_eval
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit, match="no run with an outcomes.json"):
         ab_table.table([tmp_path / "empty"])
+
+
+def test_near_capture_weights_the_bins_just_outside_the_radius_by_their_steps():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import game_ab
+
+    row = lambda lo, hi, steps, value, pay: {"distance_m": [lo, hi], "steps": steps, "value": value,  # noqa: E731
+                                             "catch_pay": pay}
+    report = {"caught": 3, "episodes_ended": 128, "predator": {"by_distance": [
+        row(0.0, 0.55, 0, None, None), row(0.55, 0.8, 10, 30.0, 0.5), row(0.8, 1.0, 30, 20.0, 0.5),
+        row(1.0, 1.5, 60, 99.0, 0.5)]}}
+    near = game_ab.near_capture(report)
+    assert near["near_share"] == 40 / 100 and near["value"] == (10 * 30 + 30 * 20) / 40
+    assert near["value_per_catch"] == near["value"] / 0.5 and (near["caught"], near["episodes_ended"]) == (3, 128)
+    report["predator"]["by_distance"] = [row(1.0, 1.5, 5, 1.0, 0.5)]  # never near the prey
+    assert game_ab.near_capture(report) == {"near_share": 0.0, "value": None, "catch_pay": None,
+                                            "value_per_catch": None, "caught": 3, "episodes_ended": 128}

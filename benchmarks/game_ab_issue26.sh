@@ -26,8 +26,9 @@
 # RESUME_FROM=.ab_state).
 # ONLY="ARM ..." keeps the named arms of the set.
 # CATCH_INCENTIVE_ENVS: after the episodes, benchmarks/catch_incentive.py on each run's pair with this
-# many lanes (the predator's value near the prey against what a catch pays; set i: 128 by default,
-# with EVAL_RESERVE_S 200; other sets: 0, off).
+# many lanes (the predator's value near the prey against what a catch pays; default 0, off). It
+# compiles its own rollout after the episodes: give it 128 with EVAL_RESERVE_S=200 in the call that
+# ends a set's runs (set i's), not in the calls before, whose training it would shorten.
 # JAX's compilation cache (JAX_COMPILATION_CACHE_DIR, default /tmp/jaxcache) comes back as
 # OUT_DIR/jax_cache.partNN.tar (benchmarks/jax_cache.py), CACHE_PARTS files of 15 MiB at most
 # (default 2; 0 with KEEP_STATE, whose parts take the rest of the 8 files a call returns). Copy
@@ -150,8 +151,7 @@ case $set_name in
   f) arms=("${set_f[@]}") seeds=${seeds:-0} uncapped=() ;;
   g) arms=("${set_g[@]}") seeds=${seeds:-0} uncapped=() ;;
   h) arms=("${set_h[@]}") seeds=${seeds:-0} uncapped=() ;;
-  i) arms=("${set_i[@]}") seeds=${seeds:-0} uncapped=() incentive_envs=${CATCH_INCENTIVE_ENVS:-128}
-     reserve=${EVAL_RESERVE_S:-200} ;;
+  i) arms=("${set_i[@]}") seeds=${seeds:-0} uncapped=() ;;
   league_baseline) arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
@@ -182,9 +182,9 @@ elif [[ -n ${RESUME:-} ]]; then
   resume=(--resume)
 fi
 # shellcheck disable=SC2086
-python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-reserve-s "${reserve:-${EVAL_RESERVE_S:-130}}" \
+python3 benchmarks/game_ab.py --out "/tmp/ab_$tag" --budget-s "$budget" --eval-reserve-s "${EVAL_RESERVE_S:-130}" \
   --num-envs "${NUM_ENVS:-2048}" --seeds $seeds --mps "${resume[@]}" \
-  --catch-incentive-envs "${incentive_envs:-${CATCH_INCENTIVE_ENVS:-0}}" \
+  --catch-incentive-envs "${CATCH_INCENTIVE_ENVS:-0}" \
   --max-iterations "$iterations" --common env.random_episode_start=true "${uncapped[@]}" "${arms[@]}" \
   --pack "$out/ab_$tag.tar.gz"
 rc=$?

@@ -164,6 +164,11 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     (bin_dir / "python3").chmod(0o755)
     env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "none"))
     script = wrapper_copy(tmp_path, tmp_path)
+    asked = bash(script, "i", tmp_path / "out", 300, cwd=ROOT,
+                 env={**env, "CATCH_INCENTIVE_ENVS": "128", "EVAL_RESERVE_S": "200"})
+    assert asked.returncode == 0, asked.stderr
+    argv = record.read_text().split("\n")[:-1]
+    assert argv[argv.index("--catch-incentive-envs") + 1] == "128" and argv[argv.index("--eval-reserve-s") + 1] == "200"
     loaded = {}
     for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "league_baseline", "a", "b"):
         run = bash(script, set_name, tmp_path / "out", 300, cwd=ROOT, env=env)
@@ -171,7 +176,7 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
         argv = record.read_text().split("\n")[:-1]
         reads_the_critic = argv[argv.index("--catch-incentive-envs") + 1]
         reserve = argv[argv.index("--eval-reserve-s") + 1]
-        assert (reads_the_critic, reserve) == (("128", "200") if set_name == "i" else ("0", "130")), set_name
+        assert (reads_the_critic, reserve) == ("0", "130"), set_name  # off unless asked
         common = argv[argv.index("--common") + 1:argv.index("--arm")]
         end = argv.index("--pack")
         starts = [i for i, a in enumerate(argv) if a == "--arm"]

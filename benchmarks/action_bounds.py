@@ -23,7 +23,7 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.cross_play import env_section_of  # noqa: E402
+from benchmarks.cross_play import add_pair_arguments, check_pair_arguments, pairs_game, role_params  # noqa: E402
 
 THRESHOLDS = (1.0, 2.0, 3.0, 5.0)
 
@@ -45,38 +45,19 @@ def mean_stats(mean) -> dict:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pair", nargs=2, action="append", required=True, metavar=("PREDATOR", "PREY"),
-                        help="a predator's and a prey's checkpoint; repeat for more pairs")
-    parser.add_argument("--num-envs", type=int, default=64)
-    parser.add_argument("--steps", type=int, default=256, help="policy steps per pair (episodes are 1000)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--config", help="take [env] from this profile instead of the first predator's checkpoint")
-    parser.add_argument("--json")
+    add_pair_arguments(parser, "checkpoint", num_envs=64, steps=256)
     args = parser.parse_args(argv)
-    if args.num_envs < 1 or args.steps < 1:
-        parser.error("--num-envs and --steps must be at least 1")
-    for pair in args.pair:
-        for path in pair:
-            if not pathlib.Path(path).is_file():
-                parser.error(f"{path}: no such file")
+    check_pair_arguments(parser, args)
 
     import jax
     import numpy as np
     import optax
 
-    from services.common import checkpoint
     from sim.networks import networks_for, policy_params
     from sim.rollout import make_rollout
     from sim.scene import ROLES
 
-    metadata = {path: checkpoint.metadata_of(path) for pair in args.pair for path in pair}
-    first = metadata[args.pair[0][0]]
-    for path, meta in metadata.items():  # one env for every pair: all of them must come from its game
-        version = meta.get("sim_version")
-        if None not in (version, first.get("sim_version")) and version != first["sim_version"]:
-            raise SystemExit(f"{path} comes from another game ({version}) than {args.pair[0][0]} "
-                             f"({first['sim_version']})")
-    section = env_section_of(first, args.config)
+    metadata, section = pairs_game(args.pair, args.config)  # one env for every pair
     env = section.make(args.num_envs)
     networks = networks_for(env)
     template = policy_params(networks.init(jax.random.PRNGKey(0)))
@@ -84,12 +65,7 @@ def main(argv=None):
     means = jax.jit(lambda p, x: networks.distribution(p, x))
     results = []
     for predator, prey in args.pair:
-        paths = {"predator": predator, "prey": prey}
-        params = {}
-        for role, path in paths.items():
-            if metadata[path].get("role", role) != role:
-                raise SystemExit(f"{path} is a {metadata[path]['role']} checkpoint, given as the {role}")
-            params[role] = checkpoint.policy_params_from_blob(template, pathlib.Path(path).read_bytes())
+        params = role_params({"predator": predator, "prey": prey}, metadata, template)
         key_reset, key_run = jax.random.split(jax.random.PRNGKey(args.seed))
         state = env.reset(key_reset, random_start=False)
         _, traj = rollout(params, state, key_run)

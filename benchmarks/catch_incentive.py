@@ -31,7 +31,7 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.cross_play import env_section_of  # noqa: E402
+from benchmarks.cross_play import add_pair_arguments, check_pair_arguments, pairs_game, role_params  # noqa: E402
 
 DISTANCE_BINS_M = (0.55, 0.8, 1.0, 1.5, 2.0, 3.0, 5.0, float("inf"))
 
@@ -78,41 +78,22 @@ def binned(distance, columns: dict, bins=DISTANCE_BINS_M) -> list[dict]:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pair", nargs=2, action="append", required=True, metavar=("PREDATOR", "PREY"),
-                        help="a predator's and a prey's learner checkpoint; repeat for more pairs")
-    parser.add_argument("--num-envs", type=int, default=128)
-    parser.add_argument("--steps", type=int, default=1000, help="policy steps per pair (an episode is 1000)")
+    add_pair_arguments(parser, "learner checkpoint", num_envs=128, steps=1000)
     parser.add_argument("--gamma", type=float, default=0.99, help="the discount of the returns shown beside V")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--config", help="take [env] from this profile instead of the first predator's checkpoint")
-    parser.add_argument("--json")
     args = parser.parse_args(argv)
-    if args.num_envs < 1 or args.steps < 1:
-        parser.error("--num-envs and --steps must be at least 1")
+    check_pair_arguments(parser, args)
     if not 0.0 < args.gamma <= 1.0:
         parser.error("--gamma must be in (0, 1]")
-    for pair in args.pair:
-        for path in pair:
-            if not pathlib.Path(path).is_file():
-                parser.error(f"{path}: no such file")
 
     import jax
     import numpy as np
 
-    from services.common import checkpoint
     from sim.networks import VALUE_HEADS, networks_for
     from sim.outcome import Outcome
     from sim.rollout import make_rollout
     from sim.scene import ROLES
 
-    metadata = {path: checkpoint.metadata_of(path) for pair in args.pair for path in pair}
-    first = metadata[args.pair[0][0]]
-    for path, meta in metadata.items():
-        version = meta.get("sim_version")
-        if None not in (version, first.get("sim_version")) and version != first["sim_version"]:
-            raise SystemExit(f"{path} comes from another game ({version}) than {args.pair[0][0]} "
-                             f"({first['sim_version']})")
-    section = env_section_of(first, args.config)
+    metadata, section = pairs_game(args.pair, args.config)
     env = section.make(args.num_envs)
     networks = networks_for(env)
     template = networks.init(jax.random.PRNGKey(0))  # actor and critic, with their normalisers
@@ -125,15 +106,8 @@ def main(argv=None):
     episode = env.config.episode_steps
     results = []
     for predator, prey in args.pair:
-        paths = {"predator": predator, "prey": prey}
-        params = {}
-        for role, path in paths.items():
-            if metadata[path].get("role", role) != role:
-                raise SystemExit(f"{path} is a {metadata[path]['role']} checkpoint, given as the {role}")
-            try:
-                params[role] = checkpoint.policy_params_from_blob(wanted, pathlib.Path(path).read_bytes())
-            except checkpoint.CheckpointError as err:
-                raise SystemExit(f"{path}: {err} (a league blob holds no critic: give a learner checkpoint)")
+        params = role_params({"predator": predator, "prey": prey}, metadata, wanted,
+                             " (a league blob holds no critic: give a learner checkpoint)")
         key_reset, key_run = jax.random.split(jax.random.PRNGKey(args.seed))
         state = env.reset(key_reset, random_start=False)
         _, traj = rollout(params, state, key_run)

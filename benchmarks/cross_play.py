@@ -44,6 +44,58 @@ def env_section_of(metadata: dict, config: str | None):
         raise SystemExit(f"the predator's checkpoint: {err}; pass --config PROFILE") from None
 
 
+def add_pair_arguments(parser: argparse.ArgumentParser, what: str, num_envs: int, steps: int) -> None:
+    """The arguments of a script that rolls checkpoint pairs out from fresh resets: --pair
+    (repeatable), --num-envs, --steps, --seed, --config, --json."""
+    parser.add_argument("--pair", nargs=2, action="append", required=True, metavar=("PREDATOR", "PREY"),
+                        help=f"a predator's and a prey's {what}; repeat for more pairs")
+    parser.add_argument("--num-envs", type=int, default=num_envs)
+    parser.add_argument("--steps", type=int, default=steps, help="policy steps per pair (an episode is 1000)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--config", help="take [env] from this profile instead of the first predator's checkpoint")
+    parser.add_argument("--json")
+
+
+def check_pair_arguments(parser: argparse.ArgumentParser, args) -> None:
+    if args.num_envs < 1 or args.steps < 1:
+        parser.error("--num-envs and --steps must be at least 1")
+    for pair in args.pair:
+        for path in pair:
+            if not pathlib.Path(path).is_file():
+                parser.error(f"{path}: no such file")
+
+
+def pairs_game(pairs: list[list[str]], config: str | None):
+    """Checkpoint pairs that are to play in one env -> ({path: metadata}, the [env] section): every
+    checkpoint must come from the first predator's game (its `sim_version`), and that game's
+    [env] is the first predator's (or --config's). Raises SystemExit naming the odd one out."""
+    from services.common import checkpoint
+
+    metadata = {path: checkpoint.metadata_of(path) for pair in pairs for path in pair}
+    first = metadata[pairs[0][0]]
+    for path, meta in metadata.items():
+        version = meta.get("sim_version")
+        if None not in (version, first.get("sim_version")) and version != first["sim_version"]:
+            raise SystemExit(f"{path} comes from another game ({version}) than {pairs[0][0]} ({first['sim_version']})")
+    return metadata, env_section_of(first, config)
+
+
+def role_params(paths: dict[str, str], metadata: dict, template, what: str = ""):
+    """{role: checkpoint path} -> {role: params shaped like `template`}, each file checked to hold
+    that role. `what` is added to a file's load error (e.g. why a league blob will not do)."""
+    from services.common import checkpoint
+
+    params = {}
+    for role, path in paths.items():
+        if metadata[path].get("role", role) != role:
+            raise SystemExit(f"{path} is a {metadata[path]['role']} checkpoint, given as the {role}")
+        try:
+            params[role] = checkpoint.policy_params_from_blob(template, pathlib.Path(path).read_bytes())
+        except checkpoint.CheckpointError as err:
+            raise SystemExit(f"{path}: {err}{what}") from None
+    return params
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--predator", required=True, help="the predator's checkpoint file")

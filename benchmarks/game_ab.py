@@ -127,6 +127,18 @@ def near_capture(report: dict) -> dict:
             "caught": report["caught"], "episodes_ended": report["episodes_ended"]}
 
 
+def wait_or_kill(proc: subprocess.Popen, deadline: float) -> bool:
+    """Waits for `proc` until `deadline` (time.monotonic()); past it, kills its process group.
+    -> whether it ended on its own."""
+    try:
+        proc.wait(timeout=max(1.0, deadline - time.monotonic()))
+        return True
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        return False
+
+
 def run_catch_incentive(out: pathlib.Path, names: list[str], iteration: int, num_envs: int, steps: int,
                         env: dict, deadline: float) -> dict[str, dict]:
     """benchmarks/catch_incentive.py on each run's pair at `iteration`, side by side, killed at the
@@ -142,11 +154,7 @@ def run_catch_incentive(out: pathlib.Path, names: list[str], iteration: int, num
                                        start_new_session=True)
     found = {}
     for name, p in procs.items():
-        try:
-            p.wait(timeout=max(1.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        if not wait_or_kill(p, deadline):
             print(f"{name}: catch_incentive.py did not finish before the budget's end", flush=True)
         path = out / name / "catch_incentive.json"
         if p.returncode == 0 and path.is_file():
@@ -305,11 +313,7 @@ def main(argv=None) -> int:
                                                     start_new_session=True)
             deadline = start + args.budget_s - 10
             for name, p in eval_procs.items():
-                try:
-                    p.wait(timeout=max(1.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    os.killpg(p.pid, signal.SIGKILL)
-                    p.wait()
+                wait_or_kill(p, deadline)
                 path = out / name / "outcomes.json"
                 if p.returncode == 0 and path.is_file():
                     outcomes[name] = json.loads(path.read_text())

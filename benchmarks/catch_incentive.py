@@ -36,15 +36,18 @@ from benchmarks.cross_play import add_pair_arguments, check_pair_arguments, pair
 DISTANCE_BINS_M = (0.55, 0.8, 1.0, 1.5, 2.0, 3.0, 5.0, float("inf"))
 
 
-def discounted_returns(rewards, ended, bootstrap, gamma):
-    """rewards [T, B], ended [T, B] (the step ended its episode: no value after it), bootstrap [B]
-    (V after the last step) -> [T, B] the discounted return from each step's reward on."""
+def discounted_returns(rewards, terminated, truncated, final_values, bootstrap, gamma):
+    """rewards [T, B]; terminated [T, B] (the step ended its episode: nothing after it); truncated
+    [T, B] (a timeout: the step's own state, worth final_values [T, B], goes on); bootstrap [B] (V
+    after the last step) -> [T, B] the discounted return from each step's reward on, within its
+    episode, as the learner's GAE bootstraps it."""
     import numpy as np
 
     out = np.zeros_like(rewards)
     carry = bootstrap.astype(rewards.dtype)
     for t in range(rewards.shape[0] - 1, -1, -1):
-        carry = rewards[t] + gamma * np.where(ended[t], 0.0, carry)
+        after = np.where(terminated[t], 0.0, np.where(truncated[t], final_values[t], carry))
+        carry = rewards[t] + gamma * after
         out[t] = carry
     return out
 
@@ -112,7 +115,8 @@ def main(argv=None):
         state = env.reset(key_reset, random_start=False)
         _, traj = rollout(params, state, key_run)
         terminated = np.asarray(traj.terminated) > 0
-        done = terminated | (np.asarray(traj.truncated) > 0)
+        truncated = (np.asarray(traj.truncated) > 0) & ~terminated
+        done = terminated | truncated
         outcome = np.asarray(traj.outcome)
         distance = np.asarray(traj.metrics["distance_m"])
         time_to_go = (episode - episode_steps_done(done)) / episode  # after each step, as the env pays it
@@ -126,7 +130,7 @@ def main(argv=None):
             v_before = np.asarray(value(params[role], t.critic_obs)).sum(-1)
             bootstrap = np.asarray(value(params[role], t.bootstrap_critic_obs)).sum(-1)
             rewards = np.asarray(t.reward).sum(-1)
-            returns = discounted_returns(rewards, terminated, bootstrap, args.gamma)
+            returns = discounted_returns(rewards, terminated, truncated, v_next, bootstrap, args.gamma)
             # The return from the next step on, for the steps that went on (what V(s') predicts).
             next_returns = np.concatenate([returns[1:], bootstrap[None]], 0)
             columns = {"value": v_next, "return": next_returns,

@@ -12,13 +12,18 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import catch_incentive  # noqa: E402
 
 
-def test_returns_discount_to_the_end_of_each_episode_and_bootstrap_the_rollouts_tail():
-    rewards = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]])
-    ended = np.array([[False, False], [True, False], [False, False]])  # lane 0's episode ends at step 1
-    bootstrap = np.array([10.0, 10.0])
-    got = catch_incentive.discounted_returns(rewards, ended, bootstrap, gamma=0.5)
+def test_returns_stop_at_a_terminal_step_bootstrap_a_timeout_and_the_rollouts_tail():
+    rewards = np.array([[1.0, 1.0, 1.0], [2.0, 1.0, 1.0], [3.0, 1.0, 1.0]])
+    terminated = np.zeros((3, 3), bool)
+    terminated[1, 0] = True  # lane 0's episode ends at step 1 (a catch)
+    truncated = np.zeros((3, 3), bool)
+    truncated[1, 2] = True  # lane 2's times out at step 1: its state there is worth 4
+    final_values = np.full((3, 3), 4.0)
+    bootstrap = np.array([10.0, 10.0, 10.0])
+    got = catch_incentive.discounted_returns(rewards, terminated, truncated, final_values, bootstrap, gamma=0.5)
     assert got[:, 0].tolist() == [1.0 + 0.5 * 2.0, 2.0, 3.0 + 0.5 * 10.0]  # nothing crosses the end
     assert got[:, 1].tolist() == [1 + 0.5 * (1 + 0.5 * (1 + 5.0)), 1 + 0.5 * (1 + 5.0), 1 + 5.0]
+    assert got[:, 2].tolist() == [1 + 0.5 * (1 + 0.5 * 4.0), 1 + 0.5 * 4.0, 1 + 5.0]  # not the next episode's
 
 
 def test_the_episode_clock_restarts_after_every_end():

@@ -66,6 +66,19 @@ def episode_steps_done(done, start=0):
     return steps
 
 
+def first_episodes(distance, done, caught, near_m: float = 1.0) -> dict:
+    """Each lane's first episode (to its first end, or the rollout's): how many came within
+    `near_m` of the prey, and how many of those ended in a catch. distance, done, caught: [T, B]."""
+    import numpy as np
+
+    ended_before = np.cumsum(done, axis=0) - done  # ends before each step
+    first = ended_before == 0  # the steps of each lane's first episode
+    came_near = ((distance < near_m) & first).any(axis=0)
+    was_caught = (caught & first).any(axis=0)
+    return {"near_m": near_m, "lanes": int(distance.shape[1]), "came_near": int(came_near.sum()),
+            "came_near_and_caught": int((came_near & was_caught).sum())}
+
+
 def binned(distance, columns: dict, bins=DISTANCE_BINS_M) -> list[dict]:
     """Rows per distance bin [lo, hi): the count and each column's mean."""
     rows = []
@@ -122,7 +135,8 @@ def main(argv=None):
         time_to_go = (episode - episode_steps_done(done)) / episode  # after each step, as the env pays it
         going_on = ~done
         row = {"predator": str(predator), "prey": str(prey), "episodes_ended": int(done.sum()),
-               "caught": int((outcome == Outcome.CAUGHT).sum())}
+               "caught": int((outcome == Outcome.CAUGHT).sum()),
+               "first_episodes": first_episodes(distance, done, outcome == Outcome.CAUGHT)}
         for role in ROLES:
             t = traj.roles[role]
             heads_next = np.asarray(value(params[role], t.final_critic_obs))  # [T, B, 3] of the state each step reached
@@ -167,6 +181,9 @@ def main(argv=None):
             if p_row["steps"]:
                 lo, hi = p_row["distance_m"]
                 print(f"  {lo:4.2f}-{hi:<6.2f} | " + " / ".join(f"{p_row['value_' + h]:6.2f}" for h in VALUE_HEADS))
+        fe = row["first_episodes"]
+        print(f"  first episodes: {fe['came_near']} of {fe['lanes']} came within {fe['near_m']} m of the prey, "
+              f"{fe['came_near_and_caught']} of those ended in a catch")
         c = row["predator"]["at_catches"]
         if c["n"]:
             print(f"  at the {c['n']} catches: predator V before {c['value_before']:.2f}, paid {c['reward']:.3f}; "

@@ -39,3 +39,14 @@ def test_bins_count_each_step_once_and_leave_empty_bins_without_a_mean():
     assert by_lo[0.55]["steps"] == 2 and by_lo[0.55]["value"] == pytest.approx(2.0)
     assert by_lo[1.0]["value"] == 5.0 and by_lo[5.0]["value"] == 7.0
     assert by_lo[0.0]["steps"] == 0 and by_lo[0.0]["value"] is None
+
+
+def test_first_episodes_count_the_lanes_that_came_near_and_those_that_were_caught():
+    distance = np.array([[3.0, 3.0, 3.0], [0.9, 2.0, 0.5], [0.5, 2.0, 3.0], [0.9, 0.7, 3.0]])
+    done = np.zeros((4, 3), bool)
+    caught = np.zeros((4, 3), bool)
+    done[2, 0] = caught[2, 0] = True  # lane 0: near, then caught
+    done[1, 1] = True  # lane 1: a fall at step 1; it came near only in its next episode
+    # lane 2: near (0.5 m) and never caught
+    got = catch_incentive.first_episodes(distance, done, caught)
+    assert got == {"near_m": 1.0, "lanes": 3, "came_near": 2, "came_near_and_caught": 1}

@@ -105,6 +105,8 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     (pair,) = report["pairs"]
     assert report["catch_weight"] == 50.0 and report["dt"] == pytest.approx(0.02)
     table = pair["predator"]["by_distance"]
+    assert pair["first_episodes"]["lanes"] == 2
+    assert pair["first_episodes"]["came_near_and_caught"] <= pair["first_episodes"]["came_near"] <= 2
     assert sum(r["steps"] for r in table) == 2 * 3 - pair["episodes_ended"]
     for r in table:
         if r["steps"]:  # early in the episode a catch pays nearly its whole weight x dt

@@ -260,8 +260,9 @@ def test_the_pool_plays_the_league_opponent_that_matchmaking_names(stack):
             time.sleep(0.5)
         # A result needs an episode to end inside one of the league assignment's rollouts (4 envs
         # x 8 steps, two rollouts an assignment, every other assignment the predator's): on a
-        # loaded 2-core CI machine that once took over 120 s.
-        deadline = time.monotonic() + 300
+        # loaded 2-core CI machine that once took over 120 s, and on 2026-12-24 over 300 s in one
+        # fresh-clone run of four.
+        deadline = time.monotonic() + 600
         while not [m for m in client.matches(limit=1000, source="training") if m["prey_ckpt"] == target["id"]
                    and m["predator_ckpt"] != target["id"]]:
             assert time.monotonic() < deadline, f"no training result against the league opponent\n{logs(stack)}"

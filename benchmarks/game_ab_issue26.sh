@@ -12,6 +12,7 @@
 #   i            four arms against the capped default: a catch worth more than the chase it ends;
 #   j            two arms, catches between set i's 5000 and the default 50;
 #   k            two arms: catch 500, and catch 5000 with the sparse head's advantage capped;
+#   l            two arms: catch 500 with the fixed and with the KL-adaptive learning rate;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -156,6 +157,15 @@ set_j=(--arm catch_500 env.reward.predator.catch=500.0
 # continued to iteration ~380 to read its V / catch. Compare with set i's `capped` (same seeds).
 set_k=(--arm catch_500 env.reward.predator.catch=500.0
        --arm catch_5000_sparse_cap env.reward.predator.catch=5000.0 'ppo.advantage_std_caps=[1.0,inf]')
+# Set l, after set k (2026-12-24, H200, two seeds to 360) and the catch-500 league's first chunk:
+# catch 500 learned the chase at the control's pace or faster and caught 874 and 932 of the
+# episodes that ended (V / catch 1.35-1.45, from 26 and 18 in the control); the cap let catch
+# 5000 learn to run (0.22 -> 1.5-1.9 m/s). In the league the prey then ran away under a fixed
+# rate (per-update KL 0.05 -> 7.8 over updates 273-299, target_kl notwithstanding: one step
+# already moved it that far). rsl_rl's KL-adaptive rate (ppo.learning_rate_schedule) slows the
+# steps where that happens; does it learn the chase as fast where it does not?
+set_l=(--arm catch_500 env.reward.predator.catch=500.0
+       --arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive)
 set_league_baseline=(--arm same_era)
 uncapped=(ppo.max_action_std=inf)
 case $set_name in
@@ -170,11 +180,12 @@ case $set_name in
   i) arms=("${set_i[@]}") seeds=${seeds:-0} uncapped=() ;;
   j) arms=("${set_j[@]}") seeds=${seeds:-0} uncapped=() ;;
   k) arms=("${set_k[@]}") seeds=${seeds:-0} uncapped=() ;;
+  l) arms=("${set_l[@]}") seeds=${seeds:-0} uncapped=() ;;
   league_baseline) arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, league_baseline, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, l, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

@@ -2,7 +2,9 @@
 clip fraction against the proximal policy, the behaviour KL and capped share of the decoupled
 objective, the action std, the role's speed and the prey win rate, each the window's median;
 and, since a median hides a runaway's first updates, the window's largest approx KL, the share
-of its updates that `ppo.target_kl` stopped early and the updates dropped for a NaN or inf.
+of its updates that `ppo.target_kl` stopped early and the updates dropped for a NaN or inf;
+the share of action means past the clip, and the learning rate (adaptive under
+`ppo.learning_rate_schedule`).
 Healthy on-policy-like PPO reads approx KL ~0.01 and clip fraction ~0.1-0.2.
 
     python3 benchmarks/ppo_health.py RUN_DIR [--window 60]
@@ -43,6 +45,8 @@ def window_medians(rows: list[dict], role: str, dropped_before: int = 0) -> dict
     # The share of action-mean components past the env's clip at +-1, where a mean moves the
     # ratio and nothing the robot does (ppo.bounds_loss_coef; benchmarks/action_bounds.py).
     medians['mean_past_1'] = median(f'{role}/ppo/mean_past_1')
+    # The step size each update took on average (ppo.learning_rate_schedule: fixed or adaptive).
+    medians['learning_rate'] = median(f'{role}/ppo/learning_rate')
     return medians
 
 
@@ -54,7 +58,7 @@ def main() -> None:
     if args.window < 1:
         parser.error('--window must be >= 1')
     columns = ('first update',) + PPO_KEYS + ('speed', 'prey_win', 'approx_kl max', 'early_stopped', 'non_finite',
-                                 'mean past 1')
+                                 'mean past 1', 'learning rate')
     for role in ('predator', 'prey'):
         path = args.run_dir / f'learner_{role}' / 'metrics.jsonl'
         if not path.is_file():
@@ -67,7 +71,8 @@ def main() -> None:
             medians = window_medians(window, role, dropped)
             dropped += medians['non_finite'] or 0
             cells = [str(window[0].get('update_step', start))]
-            cells += ['-' if v is None else f'{v:.3f}' if k != 'non_finite' else str(int(v)) for k, v in medians.items()]
+            cells += ['-' if v is None else str(int(v)) if k == 'non_finite' else f'{v:.2e}' if k == 'learning_rate'
+                      else f'{v:.3f}' for k, v in medians.items()]
             print('| ' + ' | '.join(cells) + ' |')
 
 

@@ -17,7 +17,7 @@ KEEP = (
     # the guards' and the action bounds' (issue 26): early stops, dropped updates, means past the clip
     *(f"{role}/{key}" for role in ("predator", "prey") for key in (
         "ppo/early_stopped", "ppo/steps_taken", "ppo/rejected_non_finite", "ppo/ratio_mean", "ppo/mean_past_1",
-        "loss/bounds")),
+        "loss/bounds", "ppo/learning_rate")),
     "updates_rejected_non_finite",
     "curriculum/level", "curriculum/difficulty", "terrain/level_mean",
     "predator/estimator/loss", "prey/estimator/loss",

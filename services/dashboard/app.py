@@ -124,7 +124,7 @@ def matches_markdown(rows: list[dict[str, Any]], outcomes: tuple[str, ...]) -> s
 GAME_CURVES = ("locomotion_failure_rate", "prey_win_rate", "planar_speed/predator", "planar_speed/prey",
                "vs_same_era/prey_win_rate", "vs_league/prey_win_rate")  # a service learner's, per opponent group
 PPO_CURVES = ("ppo/action_std", "ppo/approx_kl", "ppo/clip_fraction", "ppo/behaviour_kl", "loss/value",
-              "loss/policy", "loss/entropy")  # behaviour_kl: a service learner's (its data's lag)
+              "loss/policy", "loss/entropy", "ppo/learning_rate")  # behaviour_kl: a service learner's (its data's lag)
 LEAGUE_CURVES = ("nash_value", "latest/predator/rating", "latest/prey/rating", "best/predator/rating",
                  "best/prey/rating")
 

@@ -24,6 +24,7 @@ import dataclasses
 import math
 from typing import Any, NamedTuple
 
+import flax.serialization
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,8 @@ import optax
 
 from sim.networks import VALUE_HEADS, PolicyNetworks, gaussian_entropy, gaussian_log_prob, update_normalizer
 from sim.scene import ROLES
+
+LEARNING_RATE_SCHEDULES = ("fixed", "adaptive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +71,19 @@ class PPOConfig:
     entropy_coef: float = 0.01
     max_grad_norm: float = 1.0
     learning_rate: float = 5e-4
+    """The step size; under the adaptive schedule, the one a run starts at."""
+    learning_rate_schedule: str = "fixed"
+    """"fixed": `learning_rate` throughout (the paper states 5e-4). "adaptive": rsl_rl's KL schedule
+    (the paper's PPO library; IsaacLab's legged-robot configs run it with desired_kl 0.01): before
+    each minibatch step the rate is divided by 1.5 where that minibatch's approx KL is above
+    2 x `desired_kl` and multiplied by 1.5 where it is under half of it (and above 0), within
+    `learning_rate_bounds`. The rate is part of the learner's state, so it goes on across
+    updates and checkpoints. A fixed rate cannot slow down when one step moves the policy far:
+    the league's prey ran away twice with it, at update 820 and, under target_kl, at ~280 of
+    the catch-500 league (per-update KL 0.05 -> 7.8 over 25 updates; RESULTS.md, issue 26)."""
+    desired_kl: float = 0.01
+    learning_rate_bounds: tuple[float, float] = (1e-5, 1e-2)
+    """The adaptive schedule's floor and ceiling (rsl_rl's)."""
     epochs: int = 4
     minibatches: int = 4
     target_kl: float | None = 0.1
@@ -134,6 +150,20 @@ class PPOConfig:
             raise ValueError(f"ppo.bounds_loss_coef must be finite and >= 0, got {self.bounds_loss_coef}")
         if not (math.isfinite(self.bounds_loss_limit) and self.bounds_loss_limit > 0):
             raise ValueError(f"ppo.bounds_loss_limit must be finite and positive, got {self.bounds_loss_limit}")
+        if self.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
+            raise ValueError(f"ppo.learning_rate_schedule must be one of {LEARNING_RATE_SCHEDULES}, "
+                             f"got {self.learning_rate_schedule!r}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"ppo.learning_rate must be finite and positive, got {self.learning_rate}")
+        if not (math.isfinite(self.desired_kl) and self.desired_kl > 0):
+            raise ValueError(f"ppo.desired_kl must be finite and positive, got {self.desired_kl}")
+        bounds = tuple(float(b) for b in self.learning_rate_bounds)
+        if len(bounds) != 2 or not (0 < bounds[0] <= bounds[1] < math.inf):  # NaN fails too
+            raise ValueError(f"ppo.learning_rate_bounds must be [lowest, highest] with 0 < lowest <= highest "
+                             f"(finite), got {self.learning_rate_bounds}")
+        object.__setattr__(self, "learning_rate_bounds", bounds)
+        if self.learning_rate_schedule == "adaptive" and not bounds[0] <= self.learning_rate <= bounds[1]:
+            raise ValueError(f"ppo.learning_rate {self.learning_rate} is outside ppo.learning_rate_bounds {bounds}")
         if self.target_kl is not None and not self.target_kl > 0:
             raise ValueError(f"ppo.target_kl must be positive (inf: no early stop), got {self.target_kl}")
         if self.target_kl == math.inf:
@@ -161,6 +191,24 @@ class LearnerState:
     opt_state: Any
     update_step: jax.Array  # () int32: PPO updates done (env-step counters live on the host:
     # int32 would overflow and float32 loses exactness past 2^24)
+    learning_rate: jax.Array  # () float32: the rate the last step took, which the adaptive schedule
+    # goes on from (PPOConfig.learning_rate_schedule)
+
+
+def _learner_state_from_dict(target: LearnerState, state: dict) -> LearnerState:
+    """flax's restore of a LearnerState, except that a checkpoint written before the learning
+    rate was part of the state (2026-12-24) resumes at the target's, the config's, rate."""
+    if "learning_rate" not in state:
+        state = {**state, "learning_rate": flax.serialization.to_state_dict(target.learning_rate)}
+    return target.replace(**{
+        field.name: flax.serialization.from_state_dict(getattr(target, field.name), state[field.name], name=field.name)
+        for field in dataclasses.fields(target)
+    })
+
+
+flax.serialization.register_serialization_state(
+    LearnerState, lambda s: {f.name: flax.serialization.to_state_dict(getattr(s, f.name)) for f in dataclasses.fields(s)},
+    _learner_state_from_dict, override=True)
 
 
 class Batch(NamedTuple):
@@ -177,7 +225,19 @@ class Batch(NamedTuple):
 
 
 def make_optimizer(cfg: PPOConfig):
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+    """Clip by global norm, then Adam. Under the adaptive schedule Adam's direction comes at rate
+    1 and `update_minibatch` scales it by the state's rate (the same optimiser state either way,
+    so a run may change schedule on resume)."""
+    rate = cfg.learning_rate if cfg.learning_rate_schedule == "fixed" else 1.0
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(rate))
+
+
+def adapt_learning_rate(rate: jax.Array, kl: jax.Array, cfg: PPOConfig) -> jax.Array:
+    """rsl_rl's KL-adaptive step (PPOConfig.learning_rate_schedule): the next minibatch's rate
+    from this one's approx KL, measured before its step."""
+    lowest, highest = cfg.learning_rate_bounds
+    rate = jnp.where(kl > 2.0 * cfg.desired_kl, jnp.maximum(rate / 1.5, lowest), rate)
+    return jnp.where((kl < 0.5 * cfg.desired_kl) & (kl > 0.0), jnp.minimum(rate * 1.5, highest), rate)
 
 
 def init_learner(networks: PolicyNetworks, cfg: PPOConfig, key) -> LearnerState:
@@ -187,6 +247,7 @@ def init_learner(networks: PolicyNetworks, cfg: PPOConfig, key) -> LearnerState:
         params=params,
         opt_state=make_optimizer(cfg).init(trainable),
         update_step=jnp.zeros((), jnp.int32),
+        learning_rate=jnp.asarray(cfg.learning_rate, jnp.float32),
     )
 
 
@@ -286,11 +347,17 @@ def update_minibatch(state: LearnerState, batch: Batch, networks: PolicyNetworks
         trainable, state.params, networks, batch, cfg
     )
     updates, opt_state = make_optimizer(cfg).update(grads, state.opt_state, trainable)
+    if cfg.learning_rate_schedule == "adaptive":
+        rate = adapt_learning_rate(state.learning_rate, metrics["ppo/approx_kl"], cfg)
+        updates = jax.tree_util.tree_map(lambda u: u * rate.astype(u.dtype), updates)
+    else:  # the config's rate, also where a resumed checkpoint's differs
+        rate = jnp.asarray(cfg.learning_rate, jnp.float32)
     trainable = optax.apply_updates(trainable, updates)
     if cfg.max_action_std is not None:
         trainable["actor"] = cap_log_std(trainable["actor"], math.log(cfg.max_action_std))
     metrics["ppo/grad_norm"] = optax.tree_utils.tree_norm(grads)
-    return state.replace(params={**state.params, **trainable}, opt_state=opt_state), metrics
+    metrics["ppo/learning_rate"] = rate
+    return state.replace(params={**state.params, **trainable}, opt_state=opt_state, learning_rate=rate), metrics
 
 
 def cap_log_std(actor_params, log_max: float):
@@ -316,7 +383,8 @@ def update_epoch(state: LearnerState, stopped, batch: Batch, key, networks: Poli
         if cfg.target_kl is not None:  # the KL in `metrics` is this minibatch's before its step
             stopped = stopped | (metrics["ppo/approx_kl"] > cfg.target_kl)
         metrics["ppo/steps_taken"] = 1.0 - stopped.astype(jnp.float32)
-        return (_keep_if(stopped, s, stepped), stopped), metrics
+        # A stopped update takes no step, but its rate still answers the KL it has reached.
+        return (_keep_if(stopped, s.replace(learning_rate=stepped.learning_rate), stepped), stopped), metrics
 
     return jax.lax.scan(body, (state, stopped), minibatches)
 

@@ -170,7 +170,7 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     argv = record.read_text().split("\n")[:-1]
     assert argv[argv.index("--catch-incentive-envs") + 1] == "128" and argv[argv.index("--eval-reserve-s") + 1] == "200"
     loaded = {}
-    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "league_baseline", "a", "b"):
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "league_baseline", "a", "b"):
         run = bash(script, set_name, tmp_path / "out", 300, cwd=ROOT, env=env)
         assert run.returncode == 0, run.stderr
         argv = record.read_text().split("\n")[:-1]
@@ -208,5 +208,8 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert k["catch_500"].ppo.advantage_std_caps is None
     assert k["catch_5000_sparse_cap"].ppo.advantage_std_caps == (1.0, float("inf"))
     assert k["catch_5000_sparse_cap"].env.reward.predator.catch == 5000.0
+    assert loaded["l/catch_500"].ppo.learning_rate_schedule == "fixed"
+    assert loaded["l/catch_500_adaptive"].ppo.learning_rate_schedule == "adaptive"
+    assert loaded["l/catch_500_adaptive"].env.reward.predator.catch == 500.0
     assert loaded["h/bounds_0.01"].ppo.bounds_loss_coef == 0.01
     assert loaded["d/std_cap_1.2"].ppo.max_action_std == 1.2 and loaded["d/no_action_clip"].ppo.max_action_std is None

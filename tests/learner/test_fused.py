@@ -312,3 +312,26 @@ def test_capped_advantage_heads_run_in_the_role_updates_and_log_each_heads_scale
                  zip(jax.tree_util.tree_leaves(summed[role][0].params["actor"]),
                      jax.tree_util.tree_leaves(capped[role][0].params["actor"]))]
         assert max(moved) > 1e-6 and all(np.isfinite(m) for m in moved)
+
+
+def test_the_adaptive_learning_rate_runs_in_the_role_updates_each_role_its_own():
+    """ppo.learning_rate_schedule=adaptive from a config's --set reaches both roles' vmapped
+    updates; each role's rate moves on its own KL and is logged as `ppo/learning_rate`."""
+    import jax
+
+    from services.common.config import parse_set
+    from sim.scene import ROLES
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import role_updates
+
+    cfg = load_toml(fused.FusedConfig, None, {"train.num_envs": 8, "train.horizon": 4, **parse_set(
+        ["ppo.learning_rate_schedule=adaptive", "ppo.learning_rate=1e-5"])})
+    assert cfg.ppo.learning_rate_schedule == "adaptive"
+    trainer = fused.FusedTrainer(cfg)
+    learners = trainer.init_learners(jax.random.PRNGKey(0))
+    traj = role_updates.random_trajectory(trainer, learners, seed=0, done_rate=0.2, terminated_share=0.5)
+    updated = jax.jit(trainer._ppo_updates)(learners, traj, list(jax.random.split(jax.random.PRNGKey(3), 2)))
+    rates = [float(updated[role][0].learning_rate) for role in ROLES]
+    assert all(r > 1e-5 for r in rates) and rates[0] != rates[1]  # tiny steps: each climbed on its own KL
+    assert all(float(updated[role][1]["ppo/learning_rate"]) > 1e-5 for role in ROLES)

@@ -392,3 +392,99 @@ def test_log_prob_of_a_standard_normal():
     # N(0, 1) in 2 dims at 0: -log(2 pi) = -1.8379.
     lp = gaussian_log_prob(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2))
     assert float(lp) == pytest.approx(-1.837877, abs=1e-5)
+
+
+def test_the_adaptive_rate_falls_where_steps_move_the_policy_far_and_rises_where_they_barely_do(small):
+    # rsl_rl's schedule, per minibatch: /1.5 above 2 x desired_kl, x1.5 under half of it. At a
+    # rate that moves the policy far (0.05, as in the target_kl test) it must come down within
+    # the update and move the policy less than the fixed rate does; at 1e-5 it must climb.
+    networks, _, state = small
+    traj, ends = _toy_update_inputs(networks, state)
+    key = jax.random.PRNGKey(9)
+    common = dict(target_kl=None, max_action_std=None, learning_rate_bounds=(1e-5, 0.1))
+    fast = ppo.PPOConfig(learning_rate=0.05, **common)
+    fixed, _ = ppo.update(state, networks, traj, *ends, key, fast)
+    start = ppo.init_learner(networks, ppo.PPOConfig(learning_rate=0.05, learning_rate_schedule="adaptive", **common),
+                             jax.random.PRNGKey(0))
+    adaptive_cfg = ppo.PPOConfig(learning_rate=0.05, learning_rate_schedule="adaptive", **common)
+    adapted, metrics = ppo.update(start, networks, traj, *ends, key, adaptive_cfg)
+    assert float(adapted.learning_rate) < 0.05 / 1.5**3
+    assert float(metrics["ppo/learning_rate"]) < 0.05
+    assert _kl_moved(networks, state, adapted, traj) < _kl_moved(networks, state, fixed, traj) / 2
+
+    slow_cfg = ppo.PPOConfig(learning_rate=1e-5, learning_rate_schedule="adaptive", target_kl=None)
+    slow = ppo.init_learner(networks, slow_cfg, jax.random.PRNGKey(0))
+    climbed, metrics = ppo.update(slow, networks, traj, *ends, key, slow_cfg)
+    assert float(climbed.learning_rate) > 1e-5 * 1.5**8  # most of its 16 minibatches saw a KL under 0.005
+    assert float(climbed.learning_rate) <= 1e-2
+
+
+def test_an_adaptive_rate_pinned_by_its_bounds_is_the_fixed_update(small):
+    # The adaptive path (Adam at rate 1, scaled by the state's rate) is the fixed one's
+    # arithmetic where the rate cannot move; the fixed path logs the config's rate.
+    networks, cfg, state = small
+    traj, ends = _toy_update_inputs(networks, state)
+    key = jax.random.PRNGKey(9)
+    fixed, fixed_metrics = ppo.update(state, networks, traj, *ends, key, cfg)
+    pinned_cfg = ppo.PPOConfig(learning_rate_schedule="adaptive", learning_rate_bounds=(cfg.learning_rate,) * 2)
+    pinned, _ = ppo.update(state, networks, traj, *ends, key, pinned_cfg)
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8),
+                           fixed.params, pinned.params)
+    assert float(fixed_metrics["ppo/learning_rate"]) == pytest.approx(cfg.learning_rate)
+    assert float(fixed.learning_rate) == pytest.approx(cfg.learning_rate)
+
+
+def test_a_stopped_update_still_lowers_its_adaptive_rate(small):
+    # target_kl stops the steps; the rate must still answer the KL the update reached, else the
+    # next update starts at the rate that overshot.
+    networks, _, state = small
+    traj, ends = _toy_update_inputs(networks, state)
+    cfg = ppo.PPOConfig(learning_rate=0.05, learning_rate_schedule="adaptive", target_kl=0.02,
+                        max_action_std=None, learning_rate_bounds=(1e-5, 0.1))
+    start = ppo.init_learner(networks, cfg, jax.random.PRNGKey(0))
+    after, metrics = ppo.update(start, networks, traj, *ends, jax.random.PRNGKey(9), cfg)
+    assert float(metrics["ppo/early_stopped"]) == 1.0
+    assert float(after.learning_rate) < 0.05 / 1.5**4
+
+
+def test_the_learning_rate_goes_on_across_updates_and_checkpoints(small):
+    import json
+
+    import flax.serialization
+
+    from services.common import checkpoint
+
+    networks, _, _ = small
+    cfg = ppo.PPOConfig(learning_rate=1e-5, learning_rate_schedule="adaptive", target_kl=None)
+    state = ppo.init_learner(networks, cfg, jax.random.PRNGKey(0))
+    traj, ends = _toy_update_inputs(networks, state)
+    once, _ = ppo.update(state, networks, traj, *ends, jax.random.PRNGKey(9), cfg)
+    twice, _ = ppo.update(once, networks, traj, *ends, jax.random.PRNGKey(10), cfg)
+    reset, _ = ppo.update(once.replace(learning_rate=jnp.float32(1e-5)), networks, traj, *ends,
+                          jax.random.PRNGKey(10), cfg)
+    assert float(once.learning_rate) > 1e-5 * 1.5**8
+    # The second update went on from the first's rate: from the starting rate it is another update.
+    assert float(twice.learning_rate) != float(reset.learning_rate)
+    assert not np.allclose(twice.params["actor"]["params"]["Dense_0"]["kernel"],
+                           reset.params["actor"]["params"]["Dense_0"]["kernel"])
+    template = ppo.init_learner(networks, cfg, jax.random.PRNGKey(1))
+    restored, _ = checkpoint.from_bytes(template, checkpoint.to_bytes(twice, {"role": "prey"}))
+    assert float(restored.learning_rate) == float(twice.learning_rate)
+    # A checkpoint written before the rate was part of the state resumes at the config's.
+    old = flax.serialization.to_state_dict(jax.device_get(twice))
+    del old["learning_rate"]
+    old_bytes = flax.serialization.msgpack_serialize({"format": checkpoint.FORMAT, "metadata": json.dumps({}),
+                                                      "state": old})
+    resumed, _ = checkpoint.from_bytes(template, old_bytes)
+    assert float(resumed.learning_rate) == pytest.approx(1e-5)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, resumed.params, jax.device_get(twice.params))
+
+
+@pytest.mark.parametrize("bad", [dict(learning_rate_schedule="cosine"), dict(desired_kl=0.0),
+                                 dict(learning_rate_bounds=(1e-3, 1e-4)), dict(learning_rate_bounds=(0.0, 1e-2)),
+                                 dict(learning_rate_bounds=(1e-5,)), dict(learning_rate=float("nan")),
+                                 dict(learning_rate_schedule="adaptive", learning_rate=0.5)])
+def test_bad_learning_rate_settings_are_refused(bad):
+    with pytest.raises(ValueError, match="ppo.learning_rate|ppo.desired_kl"):
+        ppo.PPOConfig(**bad)
+    assert ppo.PPOConfig(learning_rate_bounds=[1e-5, 1e-2]).learning_rate_bounds == (1e-5, 1e-2)

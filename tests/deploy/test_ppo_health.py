@@ -42,3 +42,19 @@ def test_a_window_shows_its_largest_kl_its_early_stops_and_its_own_dropped_updat
     rows[2]["prey/ppo/approx_kl"] = float("nan")
     assert ppo_health.window_medians(rows, "prey")["kl_max"] != ppo_health.window_medians(rows, "prey")["kl_max"]  # NaN
     assert ppo_health.window_medians(rows[:1], "predator")["kl_max"] is None  # nothing for that role
+
+
+def test_the_learning_rate_column_shows_each_windows_median_rate(tmp_path, capsys, monkeypatch):
+    # An adaptive run's rate moves update by update; a run from before the metric reads '-'.
+    for role, rates in (("predator", [5e-4, 5e-4, 2e-4, 1e-5]), ("prey", None)):
+        d = tmp_path / f"learner_{role}"
+        d.mkdir()
+        rows = [{"update_step": i + 1, **({f"{role}/ppo/learning_rate": rates[i]} if rates else {})} for i in range(4)]
+        d.joinpath("metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    monkeypatch.setattr(sys, "argv", ["ppo_health.py", str(tmp_path), "--window", "2"])
+    ppo_health.main()
+    out = capsys.readouterr().out
+    header = next(line for line in out.splitlines() if line.startswith("| first update"))
+    assert header.strip("| ").split(" | ")[-1] == "learning rate"
+    cells = [line.strip("| ").split(" | ")[-1] for line in out.splitlines() if line.startswith(("| 1 |", "| 3 |"))]
+    assert cells == ["5.00e-04", "1.05e-04", "-", "-"]

@@ -488,3 +488,13 @@ def test_bad_learning_rate_settings_are_refused(bad):
     with pytest.raises(ValueError, match="ppo.learning_rate|ppo.desired_kl"):
         ppo.PPOConfig(**bad)
     assert ppo.PPOConfig(learning_rate_bounds=[1e-5, 1e-2]).learning_rate_bounds == (1e-5, 1e-2)
+
+
+def test_the_adaptive_rate_also_decisively_improves_the_toy_problem():
+    # The schedule must not stall learning where steps are gentle: from the game's 5e-4 it
+    # raises the rate while the KL stays under half of desired_kl, and learns the bandit.
+    cfg = ppo.PPOConfig(entropy_coef=0.0, learning_rate_schedule="adaptive", target_kl=None)
+    first_reward, reward, mean_reward, _ = _toy_bandit_run(cfg, iterations=100)
+    assert first_reward < -2.0
+    assert mean_reward > -0.1
+    assert reward > first_reward / 2

@@ -50,6 +50,15 @@ def window_medians(rows: list[dict], role: str, dropped_before: int = 0) -> dict
     return medians
 
 
+def cell(key: str, value: float | None) -> str:
+    """One table cell: '-' where the run lacks the metric; a count, a rate in e-notation, else 3 decimals."""
+    if value is None:
+        return '-'
+    if key == 'non_finite':
+        return str(int(value))
+    return f'{value:.2e}' if key == 'learning_rate' else f'{value:.3f}'
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('run_dir', type=Path)
@@ -71,8 +80,7 @@ def main() -> None:
             medians = window_medians(window, role, dropped)
             dropped += medians['non_finite'] or 0
             cells = [str(window[0].get('update_step', start))]
-            cells += ['-' if v is None else str(int(v)) if k == 'non_finite' else f'{v:.2e}' if k == 'learning_rate'
-                      else f'{v:.3f}' for k, v in medians.items()]
+            cells += [cell(k, v) for k, v in medians.items()]
             print('| ' + ' | '.join(cells) + ' |')
 
 

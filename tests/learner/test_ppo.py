@@ -404,9 +404,8 @@ def test_the_adaptive_rate_falls_where_steps_move_the_policy_far_and_rises_where
     common = dict(target_kl=None, max_action_std=None, learning_rate_bounds=(1e-5, 0.1))
     fast = ppo.PPOConfig(learning_rate=0.05, **common)
     fixed, _ = ppo.update(state, networks, traj, *ends, key, fast)
-    start = ppo.init_learner(networks, ppo.PPOConfig(learning_rate=0.05, learning_rate_schedule="adaptive", **common),
-                             jax.random.PRNGKey(0))
     adaptive_cfg = ppo.PPOConfig(learning_rate=0.05, learning_rate_schedule="adaptive", **common)
+    start = ppo.init_learner(networks, adaptive_cfg, jax.random.PRNGKey(0))
     adapted, metrics = ppo.update(start, networks, traj, *ends, key, adaptive_cfg)
     assert float(adapted.learning_rate) < 0.05 / 1.5**3
     assert float(metrics["ppo/learning_rate"]) < 0.05

@@ -338,6 +338,18 @@ def run_dir(sections: DeploySections) -> pathlib.Path:
     return d if d.is_absolute() else ROOT / d
 
 
+def learner_sets(path: pathlib.Path) -> list[str]:
+    """What deploy adds to each learner's command: `--set learner.compile_ahead_for=[horizon,
+    num_envs]` of the profile's [actor_pool] (the batch the actors will send, so the learner
+    compiles its update while they compile their rollout), unless [learner] sets it itself."""
+    if "compile_ahead_for" in read_profile(path).get("learner", {}):
+        return []
+    from services.actor_pool.service import load_actor_pool_file
+
+    pool = load_actor_pool_file(path).actor_pool
+    return ["--set", f"learner.compile_ahead_for=[{pool.horizon}, {pool.num_envs}]"]
+
+
 def check(path: pathlib.Path) -> None:
     """Builds every section with its owner's config class; raises ConfigError on anything wrong."""
     mapping = read_profile(pathlib.Path(path))

@@ -41,6 +41,7 @@ from deploy.profile import (
     START_ORDER,
     DeployConfig,
     DeploySections,
+    learner_sets,
     load_deploy,
     read_profile,
     resolve,
@@ -70,7 +71,8 @@ def service_command(name: str, profile: pathlib.Path, run: str) -> list[str]:
     if name == "league_db":
         return [*base, "service", "league-db", "--config", str(profile)]
     if name.startswith("learner_"):
-        return [*base, "service", "learner", "--role", name.split("_", 1)[1], "--config", str(profile), "--run", run]
+        return [*base, "service", "learner", "--role", name.split("_", 1)[1], "--config", str(profile), "--run", run,
+                *learner_sets(profile)]
     if name == "actor_pool":
         return [*base, "service", "actor-pool", "--config", str(profile), "--run", run]
     if name == "evaluator":

@@ -145,12 +145,16 @@ def vision_to_arrays(v: VisionCompact) -> dict[str, np.ndarray]:
     return {VISION_PREFIX + name: np.asarray(value) for name, value in v._asdict().items()}
 
 
+def vision_wire_shapes(T: int, B: int, extra: int, rays: int, memory: int) -> dict[str, tuple[tuple, type]]:
+    """Each VisionCompact field's (shape, dtype) on the wire for a T x B rollout."""
+    return {"actor_extra": ((T, B, extra), np.float16), "lidar": ((T, B, rays), np.uint8),
+            "visible": ((T, B), np.uint8), "target": ((T, B, 6), np.float16), "memory0": ((B, memory), np.float16)}
+
+
 def vision_from_arrays(arrays: dict[str, np.ndarray], T: int, B: int, extra: int, rays: int, memory: int) -> VisionCompact:
     """Wire arrays -> VisionCompact; raises ValueError on a missing array or a wrong shape or dtype."""
-    expected = {"actor_extra": ((T, B, extra), np.float16), "lidar": ((T, B, rays), np.uint8),
-                "visible": ((T, B), np.uint8), "target": ((T, B, 6), np.float16), "memory0": ((B, memory), np.float16)}
     out = {}
-    for name, (shape, dtype) in expected.items():
+    for name, (shape, dtype) in vision_wire_shapes(T, B, extra, rays, memory).items():
         a = arrays.get(VISION_PREFIX + name)
         if a is None:
             raise ValueError(f"vision trajectory lacks {VISION_PREFIX + name}")
@@ -338,6 +342,25 @@ def from_arrays(arrays: dict[str, np.ndarray], layout: Layout, max_truncated: in
         raise ValueError("truncated index out of range")
     idx, feats = padded_truncations(arrays["truncated_index"], arrays["truncated_features"], max_truncated, F)
     return CompactTrajectory(**{**{n: arrays[n] for n in names}, "truncated_index": idx, "truncated_features": feats})
+
+
+def zeros(layout: Layout, T: int, B: int, max_truncated: int) -> CompactTrajectory:
+    """A trajectory of zeros with the shapes and dtypes `from_arrays` gives the learner for an
+    actor's T x B rollout (no truncated step: the list is all padding): what a learner compiles
+    its update on before the first real one arrives."""
+    F, H = layout.num_features, layout.history_len
+    idx, feats = padded_truncations(np.zeros(0, np.int32), np.zeros((0, F), np.float16), max_truncated, F)
+    return CompactTrajectory(
+        features=np.zeros((T, B, F), np.float16), history0=np.zeros((B, H - 1, PROPRIO_WIDTH), np.float16),
+        action=np.zeros((T, B, 12), np.float16), log_prob=np.zeros((T, B), np.float32),
+        reward=np.zeros((T, B, 3), np.float16), flags=np.zeros((T, B), np.uint8),
+        bootstrap_features=np.zeros((B, F), np.float16), truncated_index=idx, truncated_features=feats)
+
+
+def vision_zeros(T: int, B: int, extra: int, rays: int, memory: int) -> VisionCompact:
+    """`zeros`' vision part, in `vision_from_arrays`' shapes and dtypes."""
+    return VisionCompact(**{name: np.zeros(shape, dtype)
+                            for name, (shape, dtype) in vision_wire_shapes(T, B, extra, rays, memory).items()})
 
 
 def bytes_per_agent_step(arrays: dict[str, np.ndarray], T: int, B: int) -> float:

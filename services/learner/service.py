@@ -74,6 +74,17 @@ class LearnerServiceConfig:
     """Split each PPO batch over every card this process sees (deploy's CUDA_VISIBLE_DEVICES
     for the learner) with the params replicated (services/learner/data_parallel.py); false or
     one card: the first card only."""
+    compile_ahead_for: tuple[int, ...] = ()
+    """[horizon, num_envs] of the actors' trajectories: the update is compiled for that batch
+    (on zeros, thrown away) while the learner waits for the first one, so its compile overlaps
+    the actors' instead of following it (53 s on an H100, RESULTS.md, issue 26). deploy sets it
+    from [actor_pool]; empty: the first batch compiles it. A batch of another shape still
+    trains, after its own compile."""
+
+    def __post_init__(self):
+        if self.compile_ahead_for and (len(self.compile_ahead_for) != 2 or min(self.compile_ahead_for) < 1):
+            raise ValueError(f"learner.compile_ahead_for must be [horizon, num_envs] (both >= 1) or empty, "
+                             f"got {list(self.compile_ahead_for)}")
 
 
 @dataclasses.dataclass
@@ -148,6 +159,7 @@ class Learner:
                          "checkpoints_registered": 0, "wait_s": 0.0, "inbox_dropped": 0,
                          "updates_rejected_non_finite": 0, "resume_skipped_non_finite": 0}
         self.rejected_in_a_row = 0
+        self.compiled_ahead = False  # set by the compile-ahead thread once `step` is compiled
         self.lags: collections.deque[int] = collections.deque(maxlen=1000)  # the latest, for the median
         self.batch_lags: list[int] = []  # the lags of the batch the update loop took last
         self.metrics: dict[str, float] = {}  # the latest update's PPO metrics, for status and the curves
@@ -183,6 +195,33 @@ class Learner:
                 learner, estimator_opt, vision, self.networks, self.file.estimator, k_est)
             metrics = {**metrics, **em}
         return TrainState(learner, estimator_opt, key), metrics
+
+    def compile_ahead(self, state: TrainState) -> bool:
+        """Compiles `step` for the batch `compile_ahead_for` names (trajectories_per_update
+        actors' T x B rollouts, placed as the decoder places them) by running it once on zeros
+        and dropping the result. -> False where it is unset."""
+        if not self.cfg.compile_ahead_for:
+            return False
+        T, B = self.cfg.compile_ahead_for
+        one = compact.zeros(self.layout, T, B, self.cfg.max_truncated)
+        vision = (None if self.vision is None else
+                  compact.vision_zeros(T, B, self.vision.config.actor_extra, self.vision.rays, self.vision.config.gru))
+        joined = compact.join_with_vision([(one, vision)] * self.cfg.trajectories_per_update)
+        jax.block_until_ready(self.step(state, self.place(joined)))
+        return True
+
+    def _compile_ahead_logged(self, state: TrainState):
+        """`compile_ahead` on the serve loop's helper thread: its time, or why it failed (the
+        first batch compiles the update then; nothing else changes)."""
+        t0 = time.monotonic()
+        try:
+            if self.compile_ahead(state):
+                self.compiled_ahead = True
+                T, B = self.cfg.compile_ahead_for
+                progress(log, "learner %s: update compiled ahead for %d x %d x %d agent-steps in %.1f s", self.role,
+                         self.cfg.trajectories_per_update, T, B, time.monotonic() - t0)
+        except Exception as err:  # noqa: BLE001  an optimisation: its failure must not stop the learner
+            log.warning("learner %s: compiling the update ahead failed (%r); the first batch compiles it", self.role, err)
 
     # --- state ---
 
@@ -398,19 +437,26 @@ class Learner:
             batches: queue.Queue = queue.Queue(maxsize=1)
             decoder = threading.Thread(target=self._decode_loop, args=(inbox, batches), name="decoder", daemon=True)
             decoder.start()
+            ahead = threading.Thread(target=self._compile_ahead_logged, args=(state,), name="compile-ahead", daemon=True)
+            ahead.start()
             try:
-                self._update_loop(state, served, batches, decoder, league, publish)
+                self._update_loop(state, served, batches, decoder, league, publish, ahead)
             finally:
                 self.stop.set()  # ends the decoder thread too
                 inbox.close()
                 decoder.join(timeout=5.0)
+                # A compile still running when a stop comes early: the process ends after it (an
+                # exit inside XLA's compile is not a clean one), within the supervisor's stop timeout.
+                ahead.join(timeout=25.0)
                 for entity in (token, status, params_queryable, subscriber, publisher):
                     entity.undeclare()
         log.info("learner %s stopped: %s", self.role, json.dumps(self.status()))
 
-    def _update_loop(self, state: TrainState, served: Served, batches, decoder, league, publish):
+    def _update_loop(self, state: TrainState, served: Served, batches, decoder, league, publish,
+                     ahead: threading.Thread | None = None):
         """Batches -> `step` -> checkpoint, publish, log; until stop. The last state is saved
-        locally on the way out."""
+        locally on the way out. `ahead`, the compile-ahead thread, is waited for before the first
+        update (one compile of `step`, not two at once)."""
         curves = UpdateLog(self.role, self.cfg.metrics_path.format(run=self.run, role=self.role),
                            None if not self.cfg.tensorboard_dir
                            else self.cfg.tensorboard_dir.format(run=self.run, role=self.role))
@@ -422,13 +468,17 @@ class Learner:
                     continue
                 first = self.counters["updates"] == 0
                 if first:
-                    progress(log, "learner %s has its first batch; compiling the update", self.role)
                     t_first = time.monotonic()
+                    if ahead is not None and ahead.is_alive():
+                        progress(log, "learner %s has its first batch; waiting for the update's compile", self.role)
+                        ahead.join()
+                    progress(log, "learner %s has its first batch; %s", self.role,
+                             "the update was compiled ahead" if self.compiled_ahead else "compiling the update")
                 state, metrics = self.step(state, placed)
                 m = jax.device_get(metrics)  # scalars, and the wait for the update
                 if first:
-                    progress(log, "learner %s: first update done in %.1f s (compile included)", self.role,
-                             time.monotonic() - t_first)
+                    progress(log, "learner %s: first update done in %.1f s (%s)", self.role, time.monotonic() - t_first,
+                             "its compile was ahead" if self.compiled_ahead else "compile included")
                 if self._rejected_non_finite(m, served):
                     continue
                 steps = int(np.prod(placed[0].log_prob.shape))

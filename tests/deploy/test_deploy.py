@@ -158,7 +158,11 @@ def test_a_local_run_registers_checkpoints_fills_the_matrix_and_shows_standings(
     assert state["supervisor_alive"] and all(s["alive"] for s in state["services"].values()), state
     # The warm-up milestones reach the deploy/up terminal (here its log, as it was detached).
     said = lambda: (run.tmp / "run" / "logs" / "supervisor.log").read_text()  # noqa: E731
+    # Deploy gave each learner the actors' batch shape ([actor_pool]), and it compiled its update on
+    # it while the actors compiled their rollout.
     for milestone in ("learner_predator: learner predator serving", "actor_pool: actor", "first checkpoint",
+                      "learner_prey: learner prey: update compiled ahead for 1 x 8 x 4 agent-steps",
+                      "learner_prey: learner prey: first update done in", "(its compile was ahead)",
                       "evaluator: evaluator compiled", "evaluator: round "):
         # (a round's line follows its results into the log: give it a moment)
         wait_for(lambda: milestone in said(), 60, f"the milestone {milestone!r} in the deploy/up output", run)

@@ -242,3 +242,18 @@ def test_warp_is_checked_against_what_is_installed_here(tmp_path, monkeypatch):
     path.write_text('[run]\nname = "x"\n[deploy]\nplatform = "gpu"\n[env]\nimpl = "warp"\n')
     (site / "bin" / "warp-clang.so").unlink()
     deploy.profile.check(path)  # CUDA needs no CPU compiler
+
+
+def test_deploy_gives_each_learner_the_actors_batch_shape_unless_the_profile_sets_it(tmp_path):
+    from deploy.supervisor import service_command
+    from services.common.config import parse_set
+    from services.learner.service import load_learner_file
+
+    profile = tmp_path / "p.toml"
+    profile.write_text("[actor_pool]\nnum_envs = 6\nhorizon = 5\n")
+    command = service_command("learner_prey", profile, "r")
+    assert command[-2:] == ["--set", "learner.compile_ahead_for=[5, 6]"]
+    assert load_learner_file(profile, parse_set(command[-1:])).learner.compile_ahead_for == (5, 6)
+    assert "--set" not in service_command("actor_pool", profile, "r")
+    profile.write_text("[actor_pool]\nnum_envs = 6\n[learner]\ncompile_ahead_for = []\n")  # the profile's own
+    assert "--set" not in service_command("learner_predator", profile, "r")

@@ -260,3 +260,22 @@ def test_a_resume_passes_over_a_checkpoint_holding_nan_and_refuses_when_every_on
     with pytest.raises(RuntimeError, match="every checkpoint .* holds NaN or inf"):
         again.initial_state()
     assert again.counters["resume_skipped_non_finite"] == 1
+
+
+def test_the_update_compiled_ahead_on_zeros_is_the_one_the_first_real_batch_runs(tmp_path):
+    # Two actors' 4 x 3 trajectories a batch, as deploy's compile_ahead_for says: the zeros'
+    # shapes, dtypes and placement are the wire's, so the real batch finds `step` compiled.
+    learner = Learner(load_learner_file(None, {
+        "learner.max_truncated": 8, "learner.trajectories_per_update": 2, "learner.compile_ahead_for": [4, 3],
+        "ppo.minibatches": 2, "ppo.epochs": 1, "learner.checkpoint_dir": str(tmp_path / "ckpt")}), "prey")
+    state, _ = learner.resume()
+    assert learner.compile_ahead(state) and learner.step._cache_size() == 1
+    (batch,) = _run_decoder(learner, ListInbox([("k", _payload(learner, 1)), ("k", _payload(learner, 2))]), 1)
+    new_state, metrics = learner.step(state, learner.take(batch, version=2))
+    assert learner.step._cache_size() == 1  # no second compile
+    assert np.isfinite(float(metrics["loss/value"])) and int(new_state.ppo.update_step) == 1
+
+    unset = _learner(tmp_path)
+    assert not unset.compile_ahead(state) and unset.step._cache_size() == 0
+    with pytest.raises(ValueError, match=r"compile_ahead_for must be \[horizon, num_envs\]"):
+        load_learner_file(None, {"learner.compile_ahead_for": [32]})

@@ -28,7 +28,8 @@ def test_a_vision_trajectory_travels_and_trains_the_estimator_on_the_learner(tmp
     payload = wire.encode(wire.Message("trajectory", "prey", arrays, param_version=1, actor_id="a"))
 
     file = load_learner_file(None, {**SHARED, "learner.max_truncated": 8, "ppo.minibatches": 2,
-                                    "estimator.minibatches": 2, "learner.checkpoint_dir": str(tmp_path / "ckpt")})
+                                    "estimator.minibatches": 2, "learner.checkpoint_dir": str(tmp_path / "ckpt"),
+                                    "learner.compile_ahead_for": [8, 4]})
     learner = Learner(file, "prey")
     (c, v, stats, _), behaviour_version = learner.decode("k", payload)
     assert stats == {}  # this message carries no rollout statistics
@@ -41,7 +42,11 @@ def test_a_vision_trajectory_travels_and_trains_the_estimator_on_the_learner(tmp
 
     state, served = learner.resume()
     assert served.version == 1 and served.checkpoint_id == "" and state.estimator_opt  # the estimator's Adam
-    new_state, metrics = learner.step(state, (c, v))
+    # Compiled ahead on zeros of the worker's 8 x 4 rollout: the worker's real trajectory, placed
+    # as the decoder places it, runs that compiled update.
+    assert learner.compile_ahead(state) and learner.step._cache_size() == 1
+    new_state, metrics = learner.step(state, learner.place(compact.join_with_vision([(c, v)])))
+    assert learner.step._cache_size() == 1
     assert np.isfinite(float(metrics["estimator/loss"])) and np.isfinite(float(metrics["loss/value"]))
     moved = jax.tree_util.tree_map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
                                    state.ppo.params["estimator"], new_state.ppo.params["estimator"])

@@ -319,6 +319,15 @@ def to_arrays(c: CompactTrajectory) -> dict[str, np.ndarray]:
     return arrays
 
 
+def wire_shapes(layout: Layout, T: int, B: int) -> dict[str, tuple[tuple, type]]:
+    """Each per-env CompactTrajectory field's (shape, dtype) on the wire for a T x B rollout
+    (the dtypes `compact` writes; the truncated list aside)."""
+    F, H = layout.num_features, layout.history_len
+    return {"features": ((T, B, F), np.float16), "history0": ((B, H - 1, PROPRIO_WIDTH), np.float16),
+            "action": ((T, B, 12), np.float16), "log_prob": ((T, B), np.float32), "reward": ((T, B, 3), np.float16),
+            "flags": ((T, B), np.uint8), "bootstrap_features": ((B, F), np.float16)}
+
+
 def from_arrays(arrays: dict[str, np.ndarray], layout: Layout, max_truncated: int) -> CompactTrajectory:
     """Wire arrays -> CompactTrajectory with the truncation list padded back to max_truncated
     (so the learner's jitted rebuild sees one shape). Raises ValueError on inconsistent shapes."""
@@ -327,12 +336,7 @@ def from_arrays(arrays: dict[str, np.ndarray], layout: Layout, max_truncated: in
     if missing:
         raise ValueError(f"trajectory lacks {missing}")
     T, B, F = arrays["features"].shape
-    H = layout.history_len
-    expected = {
-        "features": (T, B, layout.num_features), "history0": (B, H - 1, PROPRIO_WIDTH), "action": (T, B, 12),
-        "log_prob": (T, B), "reward": (T, B, 3), "flags": (T, B), "bootstrap_features": (B, layout.num_features),
-    }
-    for name, shape in expected.items():
+    for name, (shape, _) in wire_shapes(layout, T, B).items():
         if tuple(arrays[name].shape) != shape:
             raise ValueError(f"{name} has shape {tuple(arrays[name].shape)}, expected {shape}")
     k = arrays["truncated_index"].shape[0]
@@ -348,13 +352,10 @@ def zeros(layout: Layout, T: int, B: int, max_truncated: int) -> CompactTrajecto
     """A trajectory of zeros with the shapes and dtypes `from_arrays` gives the learner for an
     actor's T x B rollout (no truncated step: the list is all padding): what a learner compiles
     its update on before the first real one arrives."""
-    F, H = layout.num_features, layout.history_len
+    F = layout.num_features
     idx, feats = padded_truncations(np.zeros(0, np.int32), np.zeros((0, F), np.float16), max_truncated, F)
-    return CompactTrajectory(
-        features=np.zeros((T, B, F), np.float16), history0=np.zeros((B, H - 1, PROPRIO_WIDTH), np.float16),
-        action=np.zeros((T, B, 12), np.float16), log_prob=np.zeros((T, B), np.float32),
-        reward=np.zeros((T, B, 3), np.float16), flags=np.zeros((T, B), np.uint8),
-        bootstrap_features=np.zeros((B, F), np.float16), truncated_index=idx, truncated_features=feats)
+    fields = {name: np.zeros(shape, dtype) for name, (shape, dtype) in wire_shapes(layout, T, B).items()}
+    return CompactTrajectory(**fields, truncated_index=idx, truncated_features=feats)
 
 
 def vision_zeros(T: int, B: int, extra: int, rays: int, memory: int) -> VisionCompact:

@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
 # A returned state that must outlive this checkout: a league hour or a fused run chained over
-# several sessions (issue 26). Git-ignored folders (.gpu_runs/, .league_carry_*) go with a
-# checkout, and on 2026-12-23 a new checkout lost the league's first 26 card minutes that way.
-# So the state's parts go into the tree, committed, where the next session's checkout has them;
-# and out of the tree again before any device call, since every tracked file travels with each
-# call within its 64 MiB.
-#   bash benchmarks/keep_state.sh keep NAME RETURNED_DIR   the manifest (one *.sha256) and the parts it
-#        names -> benchmarks/runs/kept/NAME/, replacing the one kept before; then commit that folder
-#   bash benchmarks/keep_state.sh take NAME DEST_DIR       benchmarks/runs/kept/NAME/ -> DEST_DIR (give a
-#        git-ignored one, e.g. .gpu_runs/NAME), verified, and removed from the tree
-#   bash benchmarks/keep_state.sh list
-# A taken state that no new one replaced comes back with `git checkout -- benchmarks/runs/kept/NAME`.
+# several sessions (issue 26). Git-ignored folders (.gpu_runs/, .league_carry_*) and the folder
+# a call's files land in go with a checkout: on 2026-12-23 a new checkout lost the league's
+# first 26 card minutes that way, and on 2026-12-24 an environment restart lost two chunks
+# that were to be kept after the chain. So `keep` commits the state at once (benchmarks/bank.sh),
+# straight into the branch and not onto disk, since every tracked file on disk travels with
+# each device call within its 64 MiB. It is safe between two calls on one warm machine.
+#   bash benchmarks/keep_state.sh keep NAME RETURNED_DIR   the manifest (one *.sha256), the parts it
+#        names and chunk.json -> a commit holding benchmarks/runs/kept/NAME/, replacing the one
+#        kept before (and taking an older copy of it off disk)
+#   bash benchmarks/keep_state.sh take NAME DEST_DIR       the kept state -> DEST_DIR (give a
+#        git-ignored one, e.g. .gpu_runs/NAME), verified, and not left on disk in the tree
+#   bash benchmarks/keep_state.sh list                     what the branch keeps
+# `git checkout -- benchmarks/runs/kept/NAME` puts a kept state on disk, should it be wanted there.
 # Afterwards: a league state -> bash benchmarks/league_carry.sh DEST_DIR (its carry folders);
 # a fused A/B state (ab_state.sh's parts) -> carry DEST_DIR as game_ab_issue26.sh's RESUME_FROM.
 set -euo pipefail
@@ -36,41 +38,52 @@ copy_state() {  # FROM TO: the manifest, the parts it names and the provenance f
   return 0
 }
 case ${1:-} in
+  keep | take | list) ;;
+  *)
+    echo "usage: keep_state.sh keep NAME RETURNED_DIR | take NAME DEST_DIR | list" >&2
+    exit 2
+    ;;
+esac
+here=$(cd "$(dirname "$0")" && pwd)
+top=$(git rev-parse --show-toplevel 2>/dev/null) || { echo "keep_state.sh keeps states in git: run it in a checkout" >&2; exit 1; }
+[[ -n ${3:-} ]] && set -- "$1" "$2" "$(realpath -m -- "$3")"  # the folder as given, before the cd
+cd "$top"
+case $1 in
   keep)
     name=${2:?keep NAME RETURNED_DIR} from=${3:?keep NAME RETURNED_DIR}
     [[ $name =~ ^[A-Za-z0-9._-]+$ ]] || { echo "NAME: letters, digits, '.', '_' and '-' only" >&2; exit 1; }
     verified "$from"
     to=$kept_root/$name
-    rm -rf "$to.new" && copy_state "$from" "$to.new"
+    staging=$(mktemp -d)
+    trap 'rm -rf "$staging"' EXIT
+    copy_state "$from" "$staging/$name"
     {
       echo "kept $(date -u +%FT%TZ) from $from"
-      echo "parts: $(wc -l < "$(manifest_of "$to.new")"), $(du -cb "$to.new"/* | tail -1 | cut -f1) bytes"
-    } > "$to.new/kept.txt"
-    rm -rf "$to" && mv "$to.new" "$to"
-    cat "$to/kept.txt"
-    echo "now commit it: git add $to && git commit -m 'kept state $name'" \
-         "(and take it out of the tree before the next device call: keep_state.sh take $name DEST)"
+      echo "parts: $(wc -l < "$(manifest_of "$staging/$name")"), $(du -cb "$staging/$name"/* | tail -1 | cut -f1) bytes"
+    } > "$staging/$name/kept.txt"
+    bash "$here/bank.sh" "$staging/$name" "$to" "kept state $name ($(sed -n 2p "$staging/$name/kept.txt"))"
+    [[ -e $to ]] && rm -rf "$to" && echo "an older copy of $to was on disk: taken off (the commit has the new one)"
+    cat "$staging/$name/kept.txt"
     ;;
   take)
     name=${2:?take NAME DEST_DIR} dest=${3:?take NAME DEST_DIR}
     from=$kept_root/$name
-    [[ -d $from ]] || { echo "no kept state $name in $kept_root (keep_state.sh list)" >&2; exit 1; }
+    if [[ ! -d $from ]]; then
+      git cat-file -e "HEAD:$from" 2>/dev/null || { echo "no kept state $name in $kept_root (keep_state.sh list)" >&2; exit 1; }
+      git checkout HEAD -- "$from"
+    fi
     verified "$from"
     rm -rf "$dest" && copy_state "$from" "$dest"
     verified "$dest"
     rm -rf "$from"
-    if git rev-parse --is-inside-work-tree >/dev/null 2>&1 && ! git check-ignore -q "$dest"; then
+    if [[ $dest == "$top"/* ]] && ! git check-ignore -q "$dest"; then
       echo "WARNING: $dest is not git-ignored, so it travels with every device call: move it" >&2
     fi
-    echo "$from -> $dest ($(du -sh "$dest" | cut -f1)), and out of the tree;" \
-         "git checkout -- $from puts it back if no new state replaces it"
+    echo "$name -> $dest ($(du -sh "$dest" | cut -f1)); not on disk in the tree, still in the branch"
     ;;
   list)
-    shopt -s nullglob
-    for d in "$kept_root"/*/; do echo "$(basename "$d"): $(head -2 "$d/kept.txt" 2>/dev/null | paste -sd ' ')"; done
-    ;;
-  *)
-    echo "usage: keep_state.sh keep NAME RETURNED_DIR | take NAME DEST_DIR | list" >&2
-    exit 2
+    while read -r d; do
+      echo "$(basename "$d"): $(git show "HEAD:$d/kept.txt" 2>/dev/null | head -2 | paste -sd ' ')"
+    done < <(git ls-tree -d --name-only "HEAD:$kept_root/" 2>/dev/null | sed "s|^|$kept_root/|")
     ;;
 esac

@@ -5,9 +5,10 @@
 # the calls that take them to one warm machine:
 #   bash benchmarks/league_carry.sh RETURNED_DIR [WHEELS_DIR]     (WHEELS_DIR default .whl_league)
 # Writes .league_carry_1/, .league_carry_2/, ... (git-ignored), replacing earlier ones.
-# Git-ignored folders go with a checkout: keep a returned state for the next session with
-# `bash benchmarks/keep_state.sh keep league RETURNED_DIR` (committed), and take it out of the
-# tree again before a device call with `keep_state.sh take league .gpu_runs/league_kept`.
+# Git-ignored folders go with a checkout: right after each call, keep what it returned with
+# `bash benchmarks/keep_state.sh keep league RETURNED_DIR` (committed at once, not put on disk)
+# and the rest of its files with `bash benchmarks/bank.sh RETURNED_DIR benchmarks/runs/...`;
+# a later session takes the state with `keep_state.sh take league .gpu_runs/league_kept`.
 set -euo pipefail
 from=${1:?RETURNED_DIR} wheels=${2:-.whl_league}
 limit=$((64 * 1024 * 1024))
@@ -40,8 +41,9 @@ echo "$n call(s), each within ~30 s of the last, on one warm machine:"
 if (( n > 1 )) && [[ -d benchmarks/runs ]]; then
   # The evidence under benchmarks/runs is most of the tree and nothing on the card reads it.
   runs=$(du -sb benchmarks/runs | cut -f1)
-  echo "  (the tree is $((tree / 1048576)) MiB, benchmarks/runs $((runs / 1048576)) MiB of it: moved out of the" \
-       "checkout for the calls, e.g. mv benchmarks/runs /tmp/runs_aside, and back after, fewer calls may do)"
+  echo "  (the tree is $((tree / 1048576)) MiB, benchmarks/runs $((runs / 1048576)) MiB of it: fewer calls may do" \
+       "with it off disk. Only once git status shows nothing uncommitted under it: rm -rf benchmarks/runs," \
+       "and git checkout -- benchmarks/runs after; bank.sh commits returned files meanwhile)"
 fi
 echo "  1. carry $wheels .league_carry_1:"
 echo "     WHEELS=$wheels bash benchmarks/gpu_session.sh \$OUT && bash benchmarks/league_chunk.sh receive .league_carry_1"

@@ -18,7 +18,10 @@
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
 #                defaults) and batch: run it with NUM_ENVS=8192 (2 x 4096 an update), alone on the
 #                card, and continue it with KEEP_STATE / RESUME_FROM up to the league's env-steps
-#                (MAX_ITERATIONS = env-steps / (8192 x 32)).
+#                (MAX_ITERATIONS = env-steps / (8192 x 32)). LEAGUE_SET="SECTION.KEY=VALUE ...": the
+#                league's own overrides (league_chunk.sh's, its state's league_set.txt), given to the
+#                run as well, so that the baseline plays the league's game; the run then refuses to
+#                resume with other ones (game_ab.py compares the overrides).
 # NUM_ENVS: envs per run (default 2048).
 # MAX_ITERATIONS: another call's common iteration, so that calls compare at equal iterations.
 # OUT_DIR/ab_<set>_s<seeds>.tar.gz holds every run's metrics, outcomes and logs (no checkpoints).
@@ -166,7 +169,15 @@ set_k=(--arm catch_500 env.reward.predator.catch=500.0
 # steps where that happens; does it learn the chase as fast where it does not?
 set_l=(--arm catch_500 env.reward.predator.catch=500.0
        --arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive)
-set_league_baseline=(--arm same_era)
+read -ra league_set <<< "${LEAGUE_SET:-}"  # its words, as league_chunk.sh splits them (no globbing)
+league_set_checked() {  # the deploy profile's other sections mean nothing to the fused trainer
+  local word
+  for word in "${league_set[@]}"; do
+    [[ $word == env.*=* || $word == ppo.*=* ]] || {
+      echo "LEAGUE_SET: $word: the baseline takes the league's env.* and ppo.* overrides only" >&2; return 1; }
+  done
+}
+set_league_baseline=(--arm same_era "${league_set[@]}")
 uncapped=(ppo.max_action_std=inf)
 case $set_name in
   quick) arms=("${set_quick[@]}") seeds=${seeds:-0} ;;
@@ -181,7 +192,7 @@ case $set_name in
   j) arms=("${set_j[@]}") seeds=${seeds:-0} uncapped=() ;;
   k) arms=("${set_k[@]}") seeds=${seeds:-0} uncapped=() ;;
   l) arms=("${set_l[@]}") seeds=${seeds:-0} uncapped=() ;;
-  league_baseline) arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
+  league_baseline) league_set_checked || exit 2; arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;

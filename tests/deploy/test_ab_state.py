@@ -146,6 +146,17 @@ def test_the_issue26_wrapper_keeps_the_named_arms_resumes_and_packs_the_state(tm
     assert argv[argv.index("--common") + 1:argv.index("--arm")] == ["env.random_episode_start=true"]  # capped
     assert argv[argv.index("--arm") + 1] == "same_era" and argv[argv.index("--num-envs") + 1] == "8192"
     assert argv[argv.index("--max-iterations") + 1] == "1500" and argv[argv.index("--seeds") + 1] == "0"
+    assert argv[argv.index("same_era") + 1] == "--pack"  # no league overrides: the profile's game
+    # ... and in the game of a league started with LEAGUE_SET (its state's league_set.txt).
+    league_set = "env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive"
+    base_env = {k: v for k, v in env.items() if k not in ("KEEP_STATE", "RESUME", "ONLY")}
+    run = bash(script, "league_baseline", out, 300, 460, cwd=ROOT, env=dict(base_env, LEAGUE_SET=league_set))
+    assert run.returncode == 0, run.stderr + run.stdout
+    argv = record.read_text().split("\n")
+    assert argv[argv.index("same_era") + 1:argv.index("--pack")] == league_set.split()
+    run = bash(script, "league_baseline", out, 300, cwd=ROOT,
+               env=dict(base_env, LEAGUE_SET=f"{league_set} evaluator.episodes_per_pair=64"))
+    assert run.returncode == 2 and "env.* and ppo.* overrides only" in run.stderr
     run = bash(script, "d", out, 300, cwd=ROOT, env=dict(env, ONLY="nonesuch"))
     assert run.returncode == 2 and "names no arm" in run.stderr
 
@@ -170,8 +181,11 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     argv = record.read_text().split("\n")[:-1]
     assert argv[argv.index("--catch-incentive-envs") + 1] == "128" and argv[argv.index("--eval-reserve-s") + 1] == "200"
     loaded = {}
-    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "league_baseline", "a", "b"):
-        run = bash(script, set_name, tmp_path / "out", 300, cwd=ROOT, env=env)
+    league_set = {"LEAGUE_SET": "env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive"}
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "league_baseline", "a", "b",
+                     "league_baseline+"):
+        run = bash(script, set_name.rstrip("+"), tmp_path / "out", 300, cwd=ROOT,
+                   env={**env, **league_set} if set_name.endswith("+") else env)
         assert run.returncode == 0, run.stderr
         argv = record.read_text().split("\n")[:-1]
         reads_the_critic = argv[argv.index("--catch-incentive-envs") + 1]
@@ -212,4 +226,8 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert loaded["l/catch_500_adaptive"].ppo.learning_rate_schedule == "adaptive"
     assert loaded["l/catch_500_adaptive"].env.reward.predator.catch == 500.0
     assert loaded["h/bounds_0.01"].ppo.bounds_loss_coef == 0.01
+    baseline, in_the_league_s_game = loaded["league_baseline/same_era"], loaded["league_baseline+/same_era"]
+    assert (baseline.env.reward.predator.catch, baseline.ppo.learning_rate_schedule) == (50.0, "fixed")
+    assert (in_the_league_s_game.env.reward.predator.catch, in_the_league_s_game.ppo.learning_rate_schedule) == (
+        500.0, "adaptive")
     assert loaded["d/std_cap_1.2"].ppo.max_action_std == 1.2 and loaded["d/no_action_clip"].ppo.max_action_std is None

@@ -25,8 +25,10 @@ cd "$top"
 branch=$(git symbolic-ref -q HEAD) || { echo "HEAD is detached: check out a branch first" >&2; exit 1; }
 head=$(git rev-parse -q --verify HEAD || true)  # empty on a branch with no commit yet
 
-drop_from_index() {  # PATH: its entries out of the index in use, whatever the disk holds
-  git ls-files -z -- "$1" | git update-index -z --force-remove --stdin
+banked_into_index() {  # the index in use: REPO_PATH's entries replaced by the banked ones, whatever the disk holds
+  git ls-files -z -- "$to" | git update-index -z --force-remove --stdin
+  local e
+  for e in "${entries[@]}"; do git update-index --add --cacheinfo "$e"; done
 }
 entries=()
 for f in "${files[@]}"; do
@@ -41,15 +43,13 @@ scratch=$(mktemp)
 trap 'rm -f "$scratch"' EXIT
 export GIT_INDEX_FILE=$scratch
 if [[ -n $head ]]; then git read-tree "$head"; else git read-tree --empty; fi
-drop_from_index "$to"
-for e in "${entries[@]}"; do git update-index --add --cacheinfo "$e"; done
+banked_into_index
 tree=$(git write-tree)
 unset GIT_INDEX_FILE
 commit=$(git commit-tree "$tree" ${head:+-p "$head"} -m "$message")
 git update-ref -m "bank: $to" "$branch" "$commit" "$head"  # fails if HEAD moved meanwhile
 
-drop_from_index "$to"
-for e in "${entries[@]}"; do git update-index --add --cacheinfo "$e"; done
+banked_into_index  # the real index too, so that git status shows the files as not on disk
 bytes=$(cd "$from" && du -cb "${files[@]}" | tail -1 | cut -f1)
 echo "banked ${#files[@]} file(s), $bytes bytes: $to in $(git rev-parse --short "$commit") ($message)"
 if [[ -e $to ]]; then

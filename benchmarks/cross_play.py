@@ -96,6 +96,40 @@ def role_params(paths: dict[str, str], metadata: dict, template, what: str = "")
     return params
 
 
+def load_pair(paths: dict[str, pathlib.Path], config: str | None, num_envs: int, allow_other_games: bool = False):
+    """{"predator": path, "prey": path} -> (env of `num_envs` lanes in the predator's game, its
+    networks, {role: policy params}, {role: sim_version}, the [env] section). Each file must be a
+    checkpoint of its role; the two must come from one game unless `allow_other_games`. Raises
+    SystemExit naming the file that will not do."""
+    import jax
+
+    from services.common import checkpoint
+    from sim.networks import networks_for, policy_params
+
+    metadata = {}
+    for role, path in paths.items():
+        try:
+            metadata[role] = checkpoint.metadata_of(path)
+        except Exception as err:  # noqa: BLE001  any unreadable file: say which
+            raise SystemExit(f"--{role} {path}: not a checkpoint ({err})") from None
+        if metadata[role].get("role", role) != role:
+            raise SystemExit(f"--{role} {path} is a {metadata[role]['role']} checkpoint")
+    versions = {role: m.get("sim_version") for role, m in metadata.items()}
+    if None not in versions.values() and len(set(versions.values())) > 1 and not allow_other_games:
+        raise SystemExit(f"the checkpoints come from different games: {versions} (--allow-other-games plays anyway)")
+    section = env_section_of(metadata["predator"], config)
+    env = section.make(num_envs)
+    networks = networks_for(env)
+    template = policy_params(networks.init(jax.random.PRNGKey(0)))
+    params = {}
+    for role, path in paths.items():
+        try:
+            params[role] = checkpoint.policy_params_from_blob(template, pathlib.Path(path).read_bytes())
+        except checkpoint.CheckpointError as err:
+            raise SystemExit(f"--{role} {path}: {err}") from None
+    return env, networks, params, versions, section
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--predator", required=True, help="the predator's checkpoint file")
@@ -117,32 +151,8 @@ def main(argv=None):
         if not path.is_file():
             parser.error(f"--{role} {path}: no such file")
 
-    import jax
-
-    from services.common import checkpoint
-    from sim.networks import networks_for, policy_params
-
-    metadata = {}
-    for role, path in paths.items():
-        try:
-            metadata[role] = checkpoint.metadata_of(path)
-        except Exception as err:  # noqa: BLE001  any unreadable file: say which
-            raise SystemExit(f"--{role} {path}: not a checkpoint ({err})") from None
-        if metadata[role].get("role", role) != role:
-            raise SystemExit(f"--{role} {path} is a {metadata[role]['role']} checkpoint")
-    versions = {role: m.get("sim_version") for role, m in metadata.items()}
-    if None not in versions.values() and len(set(versions.values())) > 1 and not args.allow_other_games:
-        raise SystemExit(f"the checkpoints come from different games: {versions} (--allow-other-games plays anyway)")
-    section = env_section_of(metadata["predator"], args.config)
-    env = section.make(args.num_envs)
-    networks = networks_for(env)
-    template = policy_params(networks.init(jax.random.PRNGKey(0)))
-    params = {}
-    for role, path in paths.items():
-        try:
-            params[role] = checkpoint.policy_params_from_blob(template, path.read_bytes())
-        except checkpoint.CheckpointError as err:
-            raise SystemExit(f"--{role} {path}: {err}") from None
+    env, networks, params, versions, section = load_pair(paths, args.config, args.num_envs,
+                                                         args.allow_other_games)
     first = {} if args.record else None
     played = play_whole_episodes(env, networks, params, args.rounds, args.seed, args.deterministic,
                                  first_lane=first)

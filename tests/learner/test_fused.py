@@ -116,6 +116,40 @@ def test_two_iterations_write_checkpoints_and_metrics_then_resume(tmp_path):
     with pytest.raises(SystemExit, match="a prey checkpoint"):
         catch_incentive.main(["--pair", str(ckpt / "iter-00000001.prey.ckpt"), str(ckpt / "iter-00000001.prey.ckpt")])
 
+    # The actors' way of counting outcomes: with episodes of 6 steps and assignments of 9, every
+    # whole first episode times out at step 6 and the next cannot end by 9; a random first step
+    # lets some lanes time out twice.
+    import actor_outcome_bias
+
+    short = tmp_path / "short.toml"
+    short.write_text("[env]\nepisode_steps = 6\n")
+    bias = tmp_path / "bias.json"
+    actor_outcome_bias.main(["--predator", str(ckpt / "iter-00000003.predator.ckpt"), "--prey",
+                             str(ckpt / "iter-00000001.prey.ckpt"), "--config", str(short), "--num-envs", "8",
+                             "--assignments", "1", "--assignment-rollouts", "3", "--horizon", "3", "--json", str(bias)])
+    random_arm, whole_arm = json.loads(bias.read_text())["arms"]
+    assert (random_arm["random_start"], whole_arm["random_start"]) == (True, False)
+    assert whole_arm["counts"]["timeout"] == whole_arm["episodes"] == 8
+    assert random_arm["counts"]["timeout"] > 8 and random_arm["episodes"] == sum(random_arm["counts"].values())
+    with pytest.raises(SystemExit, match="is a prey checkpoint"):
+        actor_outcome_bias.main(["--predator", str(ckpt / "iter-00000001.prey.ckpt"), "--prey",
+                                 str(ckpt / "iter-00000001.prey.ckpt")])
+
+    # Which way each robot faces while it moves, and what its instinct term pays per step.
+    import heading
+
+    facing = tmp_path / "heading.json"
+    heading.main(["--pair", str(ckpt / "iter-00000003.predator.ckpt"), str(ckpt / "iter-00000001.prey.ckpt"),
+                  "--num-envs", "2", "--steps", "3", "--moving-mps", "0", "--json", str(facing)])
+    (pair,) = json.loads(facing.read_text())["pairs"]
+    assert pair["steps"] == 6 and 0.0 <= pair["gap_opened_share"] <= 1.0
+    for role in ("predator", "prey"):
+        r = pair[role]
+        assert 0.0 <= r["backwards_share"] <= r["sideways_share"] <= 1.0  # backwards is a = 0
+        assert 0.0 <= r["head_first_mean"] <= 1.0 and 0.0 < r["moving_share"] <= 1.0
+        # 7 x dt x (1 + a (e^(+-lambda d') - 1)): between the baseline x e^-2 and x e^2 (lambda c = 2)
+        assert 0.14 * 0.135 <= r["instinct_per_step"] <= 0.14 * 7.39
+
 
 def test_a_log_line_sums_counts_and_averages_the_rest_over_its_window():
     import jax.numpy as jnp

@@ -13,6 +13,8 @@
 #   j            two arms, catches between set i's 5000 and the default 50;
 #   k            two arms: catch 500, and catch 5000 with the sparse head's advantage capped;
 #   l            two arms: catch 500 with the fixed and with the KL-adaptive learning rate;
+#   m            two arms, SEEDS default "0 1": the league's game (catch 500, adaptive rate) with
+#                eq. 15's head-first factor on gain and loss (the paper) and on the gain only;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -169,6 +171,14 @@ set_k=(--arm catch_500 env.reward.predator.catch=500.0
 # steps where that happens; does it learn the chase as fast where it does not?
 set_l=(--arm catch_500 env.reward.predator.catch=500.0
        --arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive)
+# Set m, after the catch-500 adaptive league's chunks 3-5 (2026-12-25): its prey ran backwards
+# 96% of its moving time and its predator 35-41% (benchmarks/heading.py). eq. 15's head-first
+# factor a also scales a loss, so a = 0 (backwards) pays the baseline whatever the gap does. Does
+# gating the gain only (env.reward.head_first_gates = "gain") make both face their way, in the
+# league's own game?
+set_m=(--arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
+       --arm gain_gate env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
+       env.reward.head_first_gates=gain)
 read -ra league_set <<< "${LEAGUE_SET:-}"  # its words, as league_chunk.sh splits them (no globbing)
 league_set_checked() {  # the deploy profile's other sections mean nothing to the fused trainer
   local word
@@ -192,11 +202,12 @@ case $set_name in
   j) arms=("${set_j[@]}") seeds=${seeds:-0} uncapped=() ;;
   k) arms=("${set_k[@]}") seeds=${seeds:-0} uncapped=() ;;
   l) arms=("${set_l[@]}") seeds=${seeds:-0} uncapped=() ;;
+  m) arms=("${set_m[@]}") seeds=${seeds:-0 1} uncapped=() ;;
   league_baseline) league_set_checked || exit 2; arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, l, league_baseline, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, l, m, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

@@ -199,6 +199,10 @@ IMPLEMENTATION_AT_DEFAULT = (("estimator", "point_kernel"),)
 """Nested settings of the same kind (the estimator's per-point kernel: the same function to
 float rounding), hashed at their default value, so that every sim_version named before they
 existed stays the same and a policy trained with either meets the other in one league."""
+ADDED_AT_DEFAULT = (("reward", "head_first_gates"),)
+"""Game settings added after leagues had run: at their default value they are left out of the
+hash, so a game that does not use them keeps the sim_version it had before they existed (and a
+league in it can resume under the new code)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,9 +220,23 @@ class RewardConfig:
     ~700 at gamma 0.99 and the value heads spend their capacity on scale."""
     only_positive_rewards: bool = True
     """Appendix B's non-negative clip, applied to the dense part (sim/rewards.py)."""
+    head_first_gates: str = "gain_and_loss"
+    """What eq. 14's head-first factor a scales in the instinct term, both roles.
+    "gain_and_loss": eq. 15 as the paper writes it, a (e^(+-lambda d') - 1). A robot running
+    backwards or sideways (a = 0) is then paid the baseline whatever the gap does; the league of
+    issue 26 learned that (its prey ran backwards 96% of its moving time). "gain": a scales only
+    a gain, and a robot losing the gap pays (e^(+-lambda d') - 1) whichever way it faces."""
+
+    def __post_init__(self):
+        if self.head_first_gates not in HEAD_FIRST_GATES:
+            raise ValueError(f"reward.head_first_gates must be one of {', '.join(HEAD_FIRST_GATES)}, "
+                             f"got {self.head_first_gates!r}")
 
     def weights(self, role: str) -> RoleRewardWeights:
         return getattr(self, role)
+
+
+HEAD_FIRST_GATES = ("gain_and_loss", "gain")
 
 
 def check_game(cfg) -> None:
@@ -256,5 +274,9 @@ def game_version(base: str, env_config) -> str:
     for section, key in IMPLEMENTATION_AT_DEFAULT:
         default = next(f.default for f in dataclasses.fields(getattr(env_config, section)) if f.name == key)
         game[section] = {**game[section], key: default}
+    for section, key in ADDED_AT_DEFAULT:
+        default = next(f.default for f in dataclasses.fields(getattr(env_config, section)) if f.name == key)
+        if game[section][key] == default:
+            game[section] = {k: v for k, v in game[section].items() if k != key}
     blob = json.dumps(game, sort_keys=True, default=str)
     return f"{base}+{hashlib.sha256(blob.encode()).hexdigest()[:12]}"

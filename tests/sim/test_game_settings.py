@@ -12,7 +12,7 @@ from services.common import config as config_lib
 from sim import Outcome, make_env, observations
 from sim.actuators import JointDrive
 from sim.env import EnvConfig
-from sim.game_config import ActuatorConfig, PreyRewardWeights, RewardConfig
+from sim.game_config import ActuatorConfig, PredatorRewardWeights, PreyRewardWeights, RewardConfig
 from sim.scene import NUM_JOINTS, mjcf_joint_drives
 
 from .conftest import spawn_state, with_qvel, zero_actions
@@ -107,6 +107,23 @@ def test_the_point_kernel_is_not_the_game():
     kernel = EnvConfig(estimator=EstimatorConfig(point_kernel="pallas"))
     assert kernel.sim_version == base.sim_version
     assert EnvConfig(estimator=EstimatorConfig(point_dtype="bfloat16")).sim_version != base.sim_version
+
+
+def test_the_head_first_gate_is_part_of_the_game_and_its_default_keeps_the_old_name():
+    # The league of issue 26 (catch 500, KL-adaptive rate) was named before the setting existed:
+    # at its default that name stays, so the league resumes under the new code; off it, it is
+    # another game.
+    league = config_lib.EnvSection(reward=RewardConfig(predator=PredatorRewardWeights(catch=500.0)))
+    league = dataclasses.replace(league, terrain="flat", obs="privileged", random_episode_start=True)
+    assert league.env_config().sim_version == "pounce-sim-1+7488ebc751de"
+    gated = dataclasses.replace(league, reward=dataclasses.replace(league.reward, head_first_gates="gain"))
+    assert gated.env_config().sim_version not in (league.env_config().sim_version, EnvConfig().sim_version)
+    assert EnvConfig().sim_version == "pounce-sim-1+a75e9f763714"
+    # A profile sets it, and a bad value is refused with the setting's name.
+    loaded = config_lib.load_sections(_EnvFile, None, {"env.reward.head_first_gates": "gain"}).env
+    assert loaded.reward.head_first_gates == "gain"
+    with pytest.raises(config_lib.ConfigError, match="head_first_gates"):
+        config_lib.load_sections(_EnvFile, None, {"env.reward.head_first_gates": "backwards"})
 
 
 def test_random_episode_start_and_whole_episodes():

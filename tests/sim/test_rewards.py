@@ -54,6 +54,26 @@ def test_head_first_factor_is_zero_sideways_and_backwards():
     assert float(rewards.head_first_factor(jnp.array([-1.0, 0.0, 0.0]), 0.05)) == 0.0
 
 
+def test_a_gain_only_gate_makes_a_robot_that_turns_its_back_pay_for_a_loss():
+    # The prey running backwards (a = 0) while the predator closes at 1 m/s: eq. 15 as written
+    # pays it the baseline (7 x 1); with the gate on the gain only it pays 7 (1 + e^-1 - 1).
+    backwards = inputs(lin_vel_body=jnp.array([-1.5, 0.0, 0.0]), gap_rate=jnp.array(-1.0))
+    gain_only = rewards.RewardConfig(scale_by_dt=False, head_first_gates="gain")
+    paper, _ = rewards.role_rewards("prey", backwards, CFG)
+    gated, metrics = rewards.role_rewards("prey", backwards, gain_only)
+    assert float(paper["shaping"]) == pytest.approx(7.0)
+    assert float(gated["shaping"]) == pytest.approx(7.0 * np.exp(-1.0), abs=1e-4)
+    assert float(metrics["reward/prey/shaping/instinct"]) == pytest.approx(7.0 * np.exp(-1.0), abs=1e-4)
+    # A gain is scaled by a either way: the predator closing head-first is paid as before, and
+    # backwards it is paid the baseline only.
+    ahead = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-1.0))
+    for x in (ahead, backwards):
+        assert float(rewards.role_rewards("predator", x, gain_only)[0]["shaping"]) == pytest.approx(
+            float(rewards.role_rewards("predator", x, CFG)[0]["shaping"]))
+    with pytest.raises(ValueError, match="head_first_gates must be one of gain_and_loss, gain"):
+        rewards.RewardConfig(head_first_gates="loss")
+
+
 def test_regularizers_are_penalties():
     x = inputs(
         lin_vel_body=jnp.array([0.0, 0.0, 0.5]), action=jnp.ones(12),

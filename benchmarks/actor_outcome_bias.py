@@ -26,7 +26,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.checkpoint_outcomes import rate  # noqa: E402
+from benchmarks.checkpoint_outcomes import outcome_rates  # noqa: E402
 from benchmarks.cross_play import load_pair  # noqa: E402
 
 
@@ -37,7 +37,7 @@ def play_assignments(env, networks, params, assignments: int, rollouts: int, hor
     import jax
     import numpy as np
 
-    from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
+    from sim.outcome import Outcome
     from sim.rollout import make_rollout, rollout_stats
     from sim.scene import ROLES
 
@@ -60,11 +60,8 @@ def play_assignments(env, networks, params, assignments: int, rollouts: int, hor
             speeds += [float(stats[f"planar_speed/{role}"]) for role in ROLES]
         print(f"random start {random_start}: assignment {a + 1}/{assignments}: {time.perf_counter() - start:.0f} s",
               file=sys.stderr, flush=True)
-    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
     return {
-        "random_start": random_start, "episodes": sum(counts.values()), "counts": counts,
-        "locomotion_failure": rate(count(FALLS), sum(counts.values())),
-        "prey_win": rate(count(PREY_WINS), count(DECIDED)),
+        "random_start": random_start, "episodes": sum(counts.values()), "counts": counts, **outcome_rates(counts),
         "planar_speed_mps": {role: float(speeds[i] / (assignments * rollouts)) for i, role in enumerate(ROLES)},
         "seconds": time.perf_counter() - start,
     }

@@ -42,6 +42,16 @@ def rate(hits: int, total: int) -> dict:
             "hits": hits, "ci95": list(wilson_interval(hits, total))}
 
 
+def outcome_rates(counts: dict[str, int]) -> dict:
+    """Outcome counts by name -> the locomotion failure rate (of every episode) and the prey's win
+    rate (of the decided ones), each with its interval."""
+    from sim.outcome import DECIDED, FALLS, PREY_WINS
+
+    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
+    return {"locomotion_failure": rate(count(FALLS), sum(counts.values())),
+            "prey_win": rate(count(PREY_WINS), count(DECIDED))}
+
+
 def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, deterministic: bool,
                         level: int = 0, first_lane: dict | None = None) -> dict:
     """`rounds` fresh resets of `env` (one episode per lane each, from step 0) with one policy per
@@ -51,7 +61,7 @@ def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, d
     import jax
     import numpy as np
 
-    from sim.outcome import DECIDED, FALLS, PREY_WINS, Outcome
+    from sim.outcome import Outcome
     from sim.rollout import make_match_runner
     from sim.scene import ROLES
 
@@ -82,13 +92,10 @@ def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, d
         lengths.extend(np.asarray(res.length)[finished].tolist())
         speed_sums += np.asarray(res.planar_speed_sum)[finished].sum(0)
         print(f"round {r + 1}/{rounds}: {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
-    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
-    episodes = sum(counts.values())
     return {
-        "episodes": episodes, "unfinished": unfinished, "counts": counts,
+        "episodes": sum(counts.values()), "unfinished": unfinished, "counts": counts,
         "mean_length_steps": float(np.mean(lengths)) if lengths else float("nan"),
-        "locomotion_failure": rate(count(FALLS), episodes),
-        "prey_win": rate(count(PREY_WINS), count(DECIDED)),
+        **outcome_rates(counts),
         # Per-step means over every step of the finished episodes.
         "planar_speed_mps": {role: float(speed_sums[i] / max(sum(lengths), 1)) for i, role in enumerate(ROLES)},
         "seconds": time.perf_counter() - start,

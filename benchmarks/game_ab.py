@@ -46,7 +46,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.checkpoint_outcomes import rate  # noqa: E402
+from benchmarks.checkpoint_outcomes import outcome_rates  # noqa: E402
 
 NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
@@ -194,20 +194,16 @@ def fmt(value: float | None) -> str:
 
 def pooled(results: list[dict]) -> dict:
     """Outcome counts of several runs (seeds) of one arm, summed, with their rates."""
-    from sim.outcome import DECIDED, FALLS, PREY_WINS
-
     counts: dict[str, int] = {}
     for r in results:
         for k, v in r["counts"].items():
             counts[k] = counts.get(k, 0) + v
-    count = lambda outcomes: sum(counts[o.name.lower()] for o in outcomes)  # noqa: E731
     episodes = sum(counts.values())
     steps = sum(r["episodes"] * r["mean_length_steps"] for r in results)
     speeds = {role: sum(r["planar_speed_mps"][role] * r["episodes"] * r["mean_length_steps"] for r in results)
               / max(steps, 1.0) for role in ("predator", "prey")}
     return {"runs": len(results), "episodes": episodes, "counts": counts,
-            "locomotion_failure": rate(count(FALLS), episodes), "prey_win": rate(count(PREY_WINS), count(DECIDED)),
-            "planar_speed_mps": speeds,
+            **outcome_rates(counts), "planar_speed_mps": speeds,
             "prey_win_per_seed": [r["prey_win"]["rate"] for r in results],
             "locomotion_failure_per_seed": [r["locomotion_failure"]["rate"] for r in results]}
 

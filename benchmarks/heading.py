@@ -46,9 +46,9 @@ def heading_of_pair(env, networks, params, steps: int, seed: int, moving_mps: fl
     def one_step(carry, key):
         state, sums = carry
         actions, _, _, state = act(networks, params, state, key, False)
-        before = state.metrics["distance_m"]
+        before = state.info["prev_distance"]  # this episode's distance so far (a fresh one's spawn)
         state = env.step(state, actions)
-        alive = state.done == 0  # a step that ended an episode resets the distance
+        alive = state.done == 0  # a step that ended an episode is not a gap that opened or closed
         sums = dict(sums)
         opened = (state.metrics["distance_m"] > before) & alive
         sums["opened"] = sums["opened"] + jnp.sum(opened)

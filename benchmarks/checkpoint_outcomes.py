@@ -65,8 +65,9 @@ def play_whole_episodes(env, networks, params_by_role, rounds: int, seed: int, d
     from sim.rollout import make_match_runner
     from sim.scene import ROLES
 
-    # The match runner plays `groups` param sets side by side (leading axis); here one pair.
-    params = {role: jax.tree_util.tree_map(lambda x: x[None], params_by_role[role]) for role in ROLES}
+    # The match runner plays `groups` param sets side by side (leading axis); here one pair. An
+    # untrained checkpoint keeps a Python float leaf (the normalizers' std_eps): asarray first.
+    params = {role: jax.tree_util.tree_map(lambda x: np.asarray(x)[None], params_by_role[role]) for role in ROLES}
     run = jax.jit(make_match_runner(env, networks, groups=1, deterministic=deterministic,
                                     record_lanes=int(first_lane is not None)))
     counts = {o.name.lower(): 0 for o in Outcome if o != Outcome.NONE}

@@ -112,6 +112,14 @@ def markdown(rep: dict) -> str:
     return "\n".join(out)
 
 
+def state_folder(state: pathlib.Path, tmp: pathlib.Path) -> pathlib.Path:
+    """An unpacked league state as it is, or league_chunk.sh's parts checked and unpacked into tmp."""
+    if (state / "league.sha256").is_file() and not (state / "league.sqlite").is_file():
+        unpack(state, tmp)
+        return tmp
+    return state
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("state", type=pathlib.Path, help="an unpacked league state, or league_chunk.sh's parts")
@@ -121,10 +129,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="league-report-") as tmp:
-        state = args.state
-        if (args.state / "league.sha256").is_file() and not (args.state / "league.sqlite").is_file():
-            state = pathlib.Path(tmp)
-            unpack(args.state, state)
+        state = state_folder(args.state, pathlib.Path(tmp))
         rep = report(state, args.run)
         (args.out / f"{args.name}_ratings.json").write_text(json.dumps(rep, indent=1) + "\n")
         evaluator = state / "run" / "evaluator" / "metrics.jsonl"

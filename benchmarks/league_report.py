@@ -18,11 +18,13 @@ It prints the rating curves and the Nash value as markdown, for RESULTS.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import shutil
 import sys
 import tempfile
+from typing import Iterator
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -37,8 +39,10 @@ from services.league_db.store import LeagueStore  # noqa: E402
 from sim.scene import ROLES  # noqa: E402
 
 
-def report(state: pathlib.Path, run: str | None = None) -> dict:
-    """The league in `state` (an unpacked state folder) -> the report's JSON object."""
+@contextlib.contextmanager
+def league_of(state: pathlib.Path, run: str | None = None) -> Iterator[tuple[LeagueStore, str]]:
+    """The league database of an unpacked state, read-only, and the run to read (its only one
+    unless `run` names one)."""
     db = state / "league.sqlite"
     if not db.is_file():
         raise SystemExit(f"{state}: no league.sqlite (an unpacked league state, or league_chunk.sh's parts)")
@@ -51,11 +55,17 @@ def report(state: pathlib.Path, run: str | None = None) -> dict:
             run = runs[0]
         elif run not in runs:
             raise SystemExit(f"{db} has no checkpoints of run {run!r} (it holds {runs})")
+        yield store, run
+    finally:
+        store.close()
+
+
+def report(state: pathlib.Path, run: str | None = None) -> dict:
+    """The league in `state` (an unpacked state folder) -> the report's JSON object."""
+    with league_of(state, run) as (store, run):
         matrix = store.matrix(run, "evaluation")
         games = {r["checkpoint_id"]: r for r in store.standings(run, source="evaluation")}
         snapshot = store.db.query("SELECT MAX(snapshot) FROM ratings WHERE run = ?", (run,))[0][0]
-    finally:
-        store.close()
 
     curves = {}
     for role in ROLES:

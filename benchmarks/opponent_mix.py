@@ -29,10 +29,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from checkpoint_outcomes import outcome_rates  # noqa: E402
-from league_report import state_folder  # noqa: E402
+from league_report import league_of, state_folder  # noqa: E402
 
 from services.common.metrics_log import read_jsonl  # noqa: E402
-from services.league_db.store import LeagueStore  # noqa: E402
 from sim.outcome import Outcome  # noqa: E402
 from sim.scene import ROLES  # noqa: E402
 
@@ -157,22 +156,12 @@ def report(state: pathlib.Path, from_update: int, last: int, tail_s: float, skip
         if not path.is_file():
             raise SystemExit(f"{state}: no {path.relative_to(state)}")
         learners[role] = learner_mix(read_jsonl(path), from_update, last)
-    db = state / "league.sqlite"
-    if not db.is_file():
-        raise SystemExit(f"{state}: no league.sqlite (an unpacked league state, or league_chunk.sh's parts)")
-    store = LeagueStore(f"sqlite:///{db}", str(state / "blobs"), read_only=True)
-    try:
-        runs = [r[0] for r in store.db.query("SELECT DISTINCT run FROM checkpoints ORDER BY run")]
-        run = run or (runs[0] if len(runs) == 1 else None)
-        if run not in runs:
-            raise SystemExit(f"{db} holds the runs {runs}: name one with --run")
+    with league_of(state, run) as (store, run):
         checkpoints = store.db.query("SELECT id, role, created FROM checkpoints WHERE run = ? ORDER BY created",
                                      (run,))
         results = store.db.query(
             f"SELECT created, predator_ckpt, prey_ckpt, {', '.join(OUTCOMES)}, seeds FROM results"
             " WHERE run = ? AND source = 'training' ORDER BY created", (run,))
-    finally:
-        store.close()
     return {"run": run, "learners": learners, "tail_s": tail_s, "skip_rollouts": skip,
             "last_result_time": max((r[0] for r in results), default=None),
             "actor_stretches": actor_stretches(results, checkpoints, tail_s, skip)}

@@ -69,7 +69,7 @@ def main(argv=None):
         key_reset, key_run = jax.random.split(jax.random.PRNGKey(args.seed))
         state = env.reset(key_reset, random_start=False)
         _, traj = rollout(params, state, key_run)
-        row = {"predator": str(predator), "prey": str(prey)}
+        row = {"predator_checkpoint": str(predator), "prey_checkpoint": str(prey)}  # row[role]: its figures
         for role in ROLES:
             mean, log_std = means(params[role], traj.roles[role].actor_obs)
             row[role] = {**mean_stats(mean), "action_std": float(np.exp(np.asarray(log_std)).mean()),

@@ -134,7 +134,7 @@ def main(argv=None):
         distance = np.asarray(traj.metrics["distance_m"])
         time_to_go = (episode - episode_steps_done(done)) / episode  # after each step, as the env pays it
         going_on = ~done
-        row = {"predator": str(predator), "prey": str(prey), "episodes_ended": int(done.sum()),
+        row = {"predator_checkpoint": str(predator), "prey_checkpoint": str(prey), "episodes_ended": int(done.sum()),
                "caught": int((outcome == Outcome.CAUGHT).sum()),
                "first_episodes": first_episodes(distance, done, outcome == Outcome.CAUGHT)}
         for role in ROLES:

@@ -9,6 +9,7 @@ A checkpoint is any file the project writes for one role: a learner's `step-*.ck
 trainer's `iter-*.<role>.ckpt`, or a league blob. The game (`[env]`) comes from the predator's
 checkpoint metadata (a fused checkpoint's config, a learner's `env`), or from --config; the two
 checkpoints must carry the same `sim_version` (the game's settings), unless --allow-other-games.
+`--set env.KEY=VALUE` (repeatable) changes one thing of that game, e.g. a longer episode.
 Writes the outcome counts and rates with 95% Wilson intervals (checkpoint_outcomes.py's format,
 plus both checkpoints' names and games). --record FILE.mcap also writes the first episode as a
 replayable match, as the evaluator records one (`pounce replay FILE.mcap`, or Foxglove).
@@ -34,14 +35,33 @@ class EnvFile:
     env: config_lib.EnvSection = config_lib.EnvSection()
 
 
-def env_section_of(metadata: dict, config: str | None):
-    """The [env] a checkpoint was trained in (or the profile's, with --config)."""
+def env_section_of(metadata: dict, config: str | None, overrides: list[str] | None = None):
+    """The [env] a checkpoint was trained in (or the profile's, with --config), with each
+    `--set env.KEY=VALUE` of `overrides` on top: the same game with one thing changed."""
     if config is not None:
-        return config_lib.load_sections(EnvFile, config).env
+        section = config_lib.load_sections(EnvFile, config).env
+    else:
+        try:
+            section = config_lib.EnvSection.of_checkpoint(metadata)
+        except config_lib.ConfigError as err:
+            raise SystemExit(f"the predator's checkpoint: {err}; pass --config PROFILE") from None
+    if not overrides:
+        return section
     try:
-        return config_lib.EnvSection.of_checkpoint(metadata)
+        dotted = config_lib.parse_set(overrides)
+        outside = [k for k in dotted if not k.startswith("env.")]
+        if outside:
+            raise config_lib.ConfigError(f"only env.* keys change the game here, not {outside}")
+        mapping = config_lib.apply_overrides({"env": config_lib.to_mapping(section)}, dotted)
+        return config_lib.from_mapping(EnvFile, mapping, where="--set").env
     except config_lib.ConfigError as err:
-        raise SystemExit(f"the predator's checkpoint: {err}; pass --config PROFILE") from None
+        raise SystemExit(f"--set: {err}") from None
+
+
+def add_set_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", action="append", default=[], metavar="env.KEY=VALUE",
+                        help="change one thing of the game the pair plays (repeatable), "
+                             "e.g. env.reward.head_first_gates=gain")
 
 
 def add_pair_arguments(parser: argparse.ArgumentParser, what: str, num_envs: int, steps: int) -> None:
@@ -96,11 +116,12 @@ def role_params(paths: dict[str, str], metadata: dict, template, what: str = "")
     return params
 
 
-def load_pair(paths: dict[str, pathlib.Path], config: str | None, num_envs: int, allow_other_games: bool = False):
-    """{"predator": path, "prey": path} -> (env of `num_envs` lanes in the predator's game, its
-    networks, {role: policy params}, {role: sim_version}, the [env] section). Each file must be a
-    checkpoint of its role; the two must come from one game unless `allow_other_games`. Raises
-    SystemExit naming the file that will not do."""
+def load_pair(paths: dict[str, pathlib.Path], config: str | None, num_envs: int, allow_other_games: bool = False,
+              overrides: list[str] | None = None):
+    """{"predator": path, "prey": path} -> (env of `num_envs` lanes in the predator's game, with
+    `overrides` (`env.KEY=VALUE`) on top, its networks, {role: policy params}, {role: sim_version},
+    the [env] section). Each file must be a checkpoint of its role; the two must come from one
+    game unless `allow_other_games`. Raises SystemExit naming the file that will not do."""
     import jax
 
     from services.common import checkpoint
@@ -117,7 +138,7 @@ def load_pair(paths: dict[str, pathlib.Path], config: str | None, num_envs: int,
     versions = {role: m.get("sim_version") for role, m in metadata.items()}
     if None not in versions.values() and len(set(versions.values())) > 1 and not allow_other_games:
         raise SystemExit(f"the checkpoints come from different games: {versions} (--allow-other-games plays anyway)")
-    section = env_section_of(metadata["predator"], config)
+    section = env_section_of(metadata["predator"], config, overrides)
     env = section.make(num_envs)
     networks = networks_for(env)
     template = policy_params(networks.init(jax.random.PRNGKey(0)))
@@ -141,6 +162,7 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--allow-other-games", action="store_true",
                         help="play even when the checkpoints' sim_version differ")
+    add_set_argument(parser)
     parser.add_argument("--json")
     parser.add_argument("--record", metavar="FILE.mcap", help="the first episode as a replayable MCAP match")
     args = parser.parse_args(argv)
@@ -152,7 +174,7 @@ def main(argv=None):
             parser.error(f"--{role} {path}: no such file")
 
     env, networks, params, versions, section = load_pair(paths, args.config, args.num_envs,
-                                                         args.allow_other_games)
+                                                         args.allow_other_games, args.set)
     first = {} if args.record else None
     played = play_whole_episodes(env, networks, params, args.rounds, args.seed, args.deterministic,
                                  first_lane=first)

@@ -11,7 +11,9 @@ way of travel; a robot that runs sideways or backwards (a = 0) is paid the basel
 gap does. This plays each pair from a whole-episode reset (sampled actions, as in training) and
 reports per role, over the steps its robot moved faster than --moving-mps: the mean a, the share
 of those steps with a < 0.2, the share moving backwards (v_x < 0), and the mean instinct term per
-step over all steps; and the share of steps the gap opened.
+step over all steps; and the share of steps the gap opened. `--set env.KEY=VALUE` plays the
+same pair in a changed game: with `env.reward.head_first_gates=gain` the same behaviour (the
+physics and the sampled actions do not depend on it) is paid that gate's instinct.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.cross_play import load_pair  # noqa: E402
+from benchmarks.cross_play import add_set_argument, load_pair  # noqa: E402
 
 
 def heading_of_pair(env, networks, params, steps: int, seed: int, moving_mps: float) -> dict:
@@ -98,6 +100,7 @@ def main(argv=None):
     parser.add_argument("--moving-mps", type=float, default=0.5, help="a robot faster than this is moving")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--config", help="take [env] from this profile instead of the predator's checkpoint")
+    add_set_argument(parser)  # e.g. the instinct a pair's own behaviour earns under another gate
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     if args.num_envs < 1 or args.steps < 1 or args.moving_mps < 0:
@@ -109,8 +112,8 @@ def main(argv=None):
     pairs = []
     for predator, prey in args.pair:
         env, networks, params, _, _ = load_pair({"predator": pathlib.Path(predator), "prey": pathlib.Path(prey)},
-                                                args.config, args.num_envs)
-        result = {"predator": predator, "prey": prey, "game": env.config.sim_version,
+                                                args.config, args.num_envs, overrides=args.set)
+        result = {"predator_checkpoint": predator, "prey_checkpoint": prey, "game": env.config.sim_version,
                   **heading_of_pair(env, networks, params, args.steps, args.seed, args.moving_mps)}
         pairs.append(result)
         print(f"{pathlib.Path(predator).name} vs {pathlib.Path(prey).name}: gap opened on "

@@ -62,6 +62,7 @@ def test_action_bounds_reports_shares_past_each_threshold_per_role(pair, tmp_pat
     action_bounds.main(["--pair", pair["predator"], pair["prey"], "--num-envs", "2", "--steps", "3",
                         "--json", str(bounds)])
     (played,) = json.loads(bounds.read_text())["pairs"]
+    assert (played["predator_checkpoint"], played["prey_checkpoint"]) == (pair["predator"], pair["prey"])
     for role in ("predator", "prey"):
         shares = [played[role][f"share_past_{t:g}"] for t in action_bounds.THRESHOLDS]
         assert all(0 <= a <= 1 for a in shares) and shares == sorted(shares, reverse=True)
@@ -79,6 +80,7 @@ def test_catch_incentive_prices_a_catch_against_the_critics_heads(pair, tmp_path
                           "--json", str(incentive)])
     report = json.loads(incentive.read_text())
     (played,) = report["pairs"]
+    assert (played["predator_checkpoint"], played["prey_checkpoint"]) == (pair["predator"], pair["prey"])
     assert report["catch_weight"] == 50.0 and report["dt"] == pytest.approx(0.02)
     table = played["predator"]["by_distance"]
     assert played["first_episodes"]["lanes"] == 2
@@ -115,6 +117,7 @@ def test_heading_splits_moving_time_by_facing_and_bounds_the_instinct_pay(pair, 
     heading.main(["--pair", pair["predator"], pair["prey"], "--num-envs", "2", "--steps", "3",
                   "--moving-mps", "0", "--json", str(facing)])
     (played,) = json.loads(facing.read_text())["pairs"]
+    assert (played["predator_checkpoint"], played["prey_checkpoint"]) == (pair["predator"], pair["prey"])
     assert played["steps"] == 6 and 0.0 <= played["gap_opened_share"] <= 1.0
     for role in ("predator", "prey"):
         r = played[role]
@@ -122,3 +125,21 @@ def test_heading_splits_moving_time_by_facing_and_bounds_the_instinct_pay(pair, 
         assert 0.0 <= r["head_first_mean"] <= 1.0 and 0.0 < r["moving_share"] <= 1.0
         # 7 x dt x (1 + a (e^(+-lambda d') - 1)): between the baseline x e^-2 and x e^2 (lambda c = 2)
         assert 0.14 * 0.135 <= r["instinct_per_step"] <= 0.14 * 7.39
+
+
+def test_set_changes_one_thing_of_the_checkpoints_game_and_refuses_what_is_not_the_game(pair):
+    metadata = checkpoint.metadata_of(pair["predator"])
+    trained = cross_play.env_section_of(metadata, None)
+    gated = cross_play.env_section_of(metadata, None, ["env.reward.head_first_gates=gain", "env.episode_steps=500"])
+    assert (trained.reward.head_first_gates, gated.reward.head_first_gates) == ("gain_and_loss", "gain")
+    assert gated.episode_steps == 500 and gated.reward.predator == trained.reward.predator  # the rest as trained
+    assert gated.env_config().sim_version != trained.env_config().sim_version  # another game, named as one
+    with pytest.raises(SystemExit, match=r"--set: only env\.\* keys change the game here"):
+        cross_play.env_section_of(metadata, None, ["train.num_envs=8"])
+    with pytest.raises(SystemExit, match="--set: .*head_first_gates"):
+        cross_play.env_section_of(metadata, None, ["env.reward.head_first_gates=sideways"])
+    # Both scripts hand their --set to it (refused before anything compiles).
+    with pytest.raises(SystemExit, match="--set: only env"):
+        cross_play.main(["--predator", pair["predator"], "--prey", pair["prey"], "--set", "ppo.epochs=1"])
+    with pytest.raises(SystemExit, match="--set: .*head_first_gates"):
+        heading.main(["--pair", pair["predator"], pair["prey"], "--set", "env.reward.head_first_gates=x"])

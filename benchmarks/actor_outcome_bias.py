@@ -27,7 +27,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.checkpoint_outcomes import outcome_rates  # noqa: E402
-from benchmarks.cross_play import load_pair  # noqa: E402
+from benchmarks.cross_play import load_pair, pair_paths  # noqa: E402
 
 
 def play_assignments(env, networks, params, assignments: int, rollouts: int, horizon: int, random_start: bool,
@@ -37,13 +37,12 @@ def play_assignments(env, networks, params, assignments: int, rollouts: int, hor
     import jax
     import numpy as np
 
-    from sim.outcome import Outcome
+    from sim.outcome import COLUMNS as names
     from sim.rollout import make_rollout, rollout_stats
     from sim.scene import ROLES
 
     rollout = jax.jit(make_rollout(env, networks, horizon))
     stats_of = jax.jit(rollout_stats)
-    names = [o.name.lower() for o in Outcome if o != Outcome.NONE]
     counts = dict.fromkeys(names, 0)
     speeds = np.zeros(len(ROLES))
     key = jax.random.PRNGKey(seed)
@@ -81,10 +80,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if min(args.num_envs, args.assignments, args.assignment_rollouts, args.horizon) < 1:
         parser.error("--num-envs, --assignments, --assignment-rollouts and --horizon must be at least 1")
-    paths = {"predator": pathlib.Path(args.predator), "prey": pathlib.Path(args.prey)}
-    for role, path in paths.items():
-        if not path.is_file():
-            parser.error(f"--{role} {path}: no such file")
+    paths = pair_paths(parser, args)
 
     env, networks, params, _, _ = load_pair(paths, args.config, args.num_envs)
     steps = args.assignment_rollouts * args.horizon

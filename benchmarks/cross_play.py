@@ -116,6 +116,15 @@ def role_params(paths: dict[str, str], metadata: dict, template, what: str = "")
     return params
 
 
+def pair_paths(parser: argparse.ArgumentParser, args) -> dict[str, pathlib.Path]:
+    """--predator and --prey as paths, each an existing file (else the parser's error)."""
+    paths = {"predator": pathlib.Path(args.predator), "prey": pathlib.Path(args.prey)}
+    for role, path in paths.items():
+        if not path.is_file():
+            parser.error(f"--{role} {path}: no such file")
+    return paths
+
+
 def load_pair(paths: dict[str, pathlib.Path], config: str | None, num_envs: int, allow_other_games: bool = False,
               overrides: list[str] | None = None):
     """{"predator": path, "prey": path} -> (env of `num_envs` lanes in the predator's game, with
@@ -168,10 +177,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.num_envs < 1 or args.rounds < 1:
         parser.error("--num-envs and --rounds must be at least 1")
-    paths = {"predator": pathlib.Path(args.predator), "prey": pathlib.Path(args.prey)}
-    for role, path in paths.items():
-        if not path.is_file():
-            parser.error(f"--{role} {path}: no such file")
+    paths = pair_paths(parser, args)
 
     env, networks, params, versions, section = load_pair(paths, args.config, args.num_envs,
                                                          args.allow_other_games, args.set)

@@ -27,7 +27,12 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.cross_play import add_set_argument, load_pair  # noqa: E402
+from benchmarks.cross_play import (  # noqa: E402
+    add_pair_arguments,
+    add_set_argument,
+    check_pair_arguments,
+    load_pair,
+)
 
 
 def heading_of_pair(env, networks, params, steps: int, seed: int, moving_mps: float) -> dict:
@@ -93,22 +98,13 @@ def heading_of_pair(env, networks, params, steps: int, seed: int, moving_mps: fl
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pair", nargs=2, action="append", required=True, metavar=("PREDATOR", "PREY"),
-                        help="a predator's and a prey's checkpoint file (or league blob); repeat for more pairs")
-    parser.add_argument("--num-envs", type=int, default=128)
-    parser.add_argument("--steps", type=int, default=1000, help="policy steps per pair (an episode is 1000)")
+    add_pair_arguments(parser, "checkpoint file (or league blob)", num_envs=128, steps=1000)
     parser.add_argument("--moving-mps", type=float, default=0.5, help="a robot faster than this is moving")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--config", help="take [env] from this profile instead of the predator's checkpoint")
     add_set_argument(parser)  # e.g. the instinct a pair's own behaviour earns under another gate
-    parser.add_argument("--json")
     args = parser.parse_args(argv)
-    if args.num_envs < 1 or args.steps < 1 or args.moving_mps < 0:
-        parser.error("--num-envs and --steps must be at least 1, --moving-mps not negative")
-    for pair in args.pair:
-        for path in pair:
-            if not pathlib.Path(path).is_file():
-                parser.error(f"{path}: no such file")
+    check_pair_arguments(parser, args)
+    if args.moving_mps < 0:
+        parser.error("--moving-mps must not be negative")
     pairs = []
     for predator, prey in args.pair:
         env, networks, params, _, _ = load_pair({"predator": pathlib.Path(predator), "prey": pathlib.Path(prey)},

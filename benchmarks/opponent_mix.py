@@ -32,10 +32,8 @@ from checkpoint_outcomes import outcome_rates  # noqa: E402
 from league_report import league_of, state_folder  # noqa: E402
 
 from services.common.metrics_log import read_jsonl  # noqa: E402
-from sim.outcome import Outcome  # noqa: E402
+from sim.outcome import COLUMNS as OUTCOMES  # noqa: E402
 from sim.scene import ROLES  # noqa: E402
-
-OUTCOMES = [o.name.lower() for o in Outcome if o != Outcome.NONE]
 
 
 def _counts(row: dict, prefix: str) -> dict[str, int]:

@@ -15,6 +15,9 @@
 #   l            two arms: catch 500 with the fixed and with the KL-adaptive learning rate;
 #   m            two arms, SEEDS default "0 1": the league's game (catch 500, adaptive rate) with
 #                eq. 15's head-first factor on gain and loss (the paper) and on the gain only;
+#   n            three arms, SEEDS default "0 1": set m's two and `finish_only`, a predator paid
+#                nothing for a swinging gap or for the episode going on (linear instinct, gain
+#                gate, no baseline, no clip);
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -179,6 +182,18 @@ set_l=(--arm catch_500 env.reward.predator.catch=500.0
 set_m=(--arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
        --arm gain_gate env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
        env.reward.head_first_gates=gain)
+# Set n, set m with a third arm (2026-12-25, the catch-500 adaptive league's chunks 6-8): over the
+# hour's last 1125 s the live pair settled at prey win 0.90 while both fell to the bottom of the
+# league's ratings; the predator's critic valued going on at 6.7 catches near the prey and more
+# the farther it was (benchmarks/catch_incentive.py). Eq. 15 pays a swinging gap: closing at 2 m/s
+# pays e^2 - 1 = 6.4, opening costs at most 0.86, nothing with the back turned, and the `1 +`
+# baseline and the non-negative clip pay the predator for the episode going on. `finish_only`
+# takes every one of those away from the predator: the linear instinct, the gate on the gain only,
+# no baseline, no clip (both roles: the clip is one switch). Three arms, SEEDS="0 1": six runs.
+set_n=("${set_m[@]}"
+       --arm finish_only env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
+       env.reward.head_first_gates=gain env.reward.instinct_progress=linear
+       env.reward.predator.instinct_baseline=0.0 env.reward.only_positive_rewards=false)
 read -ra league_set <<< "${LEAGUE_SET:-}"  # its words, as league_chunk.sh splits them (no globbing)
 league_set_checked() {  # the deploy profile's other sections mean nothing to the fused trainer
   local word
@@ -203,6 +218,7 @@ case $set_name in
   k) arms=("${set_k[@]}") seeds=${seeds:-0} uncapped=() ;;
   l) arms=("${set_l[@]}") seeds=${seeds:-0} uncapped=() ;;
   m) arms=("${set_m[@]}") seeds=${seeds:-0 1} uncapped=() ;;
+  n) arms=("${set_n[@]}") seeds=${seeds:-0 1} uncapped=() ;;
   league_baseline) league_set_checked || exit 2; arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;

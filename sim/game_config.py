@@ -199,7 +199,7 @@ IMPLEMENTATION_AT_DEFAULT = (("estimator", "point_kernel"),)
 """Nested settings of the same kind (the estimator's per-point kernel: the same function to
 float rounding), hashed at their default value, so that every sim_version named before they
 existed stays the same and a policy trained with either meets the other in one league."""
-ADDED_AT_DEFAULT = (("reward", "head_first_gates"),)
+ADDED_AT_DEFAULT = (("reward", "head_first_gates"), ("reward", "instinct_progress"))
 """Game settings added after leagues had run: at their default value they are left out of the
 hash, so a game that does not use them keeps the sim_version it had before they existed (and a
 league in it can resume under the new code)."""
@@ -226,17 +226,32 @@ class RewardConfig:
     backwards or sideways (a = 0) is then paid the baseline whatever the gap does; the league of
     issue 26 learned that (its prey ran backwards 96% of its moving time). "gain": a scales only
     a gain, and a robot losing the gap pays (e^(+-lambda d') - 1) whichever way it faces."""
+    instinct_progress: str = "exp"
+    """How the instinct term turns the gap rate into pay, both roles. "exp": eq. 15's
+    e^(+-lambda d') - 1, which pays a gain of the gap up to e^(lambda c) - 1 = 6.4 (lambda 1,
+    c 2 m/s) and charges the same loss at most 1 - e^(-lambda c) = 0.86, so a gap that swings
+    back and forth pays whoever swings it (issue 26: the catch-500 league's predator valued the
+    chase at 7 catches). "linear": +-lambda d', the same for a gain and a loss: with the gate on
+    the gain only (`head_first_gates = "gain"`) a swing then pays nothing, and the pay for closing
+    over an episode is bounded by the distance closed (a potential-based shaping, up to the
+    discount). A loss is charged in full only where the dense part may go below zero, so a role
+    that is not to be paid for the episode going on also wants `instinct_baseline = 0` and
+    `only_positive_rewards = false` (benchmarks/game_ab_issue26.sh set n)."""
 
     def __post_init__(self):
         if self.head_first_gates not in HEAD_FIRST_GATES:
             raise ValueError(f"reward.head_first_gates must be one of {', '.join(HEAD_FIRST_GATES)}, "
                              f"got {self.head_first_gates!r}")
+        if self.instinct_progress not in INSTINCT_PROGRESS:
+            raise ValueError(f"reward.instinct_progress must be one of {', '.join(INSTINCT_PROGRESS)}, "
+                             f"got {self.instinct_progress!r}")
 
     def weights(self, role: str) -> RoleRewardWeights:
         return getattr(self, role)
 
 
 HEAD_FIRST_GATES = ("gain_and_loss", "gain")
+INSTINCT_PROGRESS = ("exp", "linear")
 
 
 def check_game(cfg) -> None:

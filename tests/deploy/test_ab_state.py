@@ -182,7 +182,7 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert argv[argv.index("--catch-incentive-envs") + 1] == "128" and argv[argv.index("--eval-reserve-s") + 1] == "200"
     loaded = {}
     league_set = {"LEAGUE_SET": "env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive"}
-    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "league_baseline", "a", "b",
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "n", "league_baseline", "a", "b",
                      "league_baseline+"):
         run = bash(script, set_name.rstrip("+"), tmp_path / "out", 300, cwd=ROOT,
                    env={**env, **league_set} if set_name.endswith("+") else env)
@@ -211,6 +211,13 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert [cfg.env.reward.head_first_gates for cfg in m.values()] == ["gain_and_loss", "gain"]
     assert all(cfg.env.reward.predator.catch == 500.0 and cfg.ppo.learning_rate_schedule == "adaptive"
                for cfg in m.values())
+    n = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("n/")}
+    assert sorted(n) == ["catch_500_adaptive", "finish_only", "gain_gate"]
+    assert (n["gain_gate"], n["catch_500_adaptive"]) == (m["gain_gate"], m["catch_500_adaptive"])
+    finish = n["finish_only"].env.reward
+    assert (finish.head_first_gates, finish.instinct_progress, finish.only_positive_rewards) == ("gain", "linear", False)
+    assert (finish.predator.instinct_baseline, finish.prey.instinct_baseline, finish.predator.catch) == (0.0, 1.0, 500.0)
+    assert n["finish_only"].ppo.learning_rate_schedule == "adaptive"
     i = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("i/")}
     assert sorted(i) == ["capped", "catch_2500_no_baseline", "catch_5000", "sparse_per_event"]
     assert i["catch_5000"].env.reward.predator.catch == 5000.0

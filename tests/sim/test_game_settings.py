@@ -126,6 +126,15 @@ def test_the_head_first_gate_is_part_of_the_game_and_its_default_keeps_the_old_n
         config_lib.load_sections(_EnvFile, None, {"env.reward.head_first_gates": "backwards"})
 
 
+def test_the_instinct_progress_is_part_of_the_game_and_its_default_keeps_the_old_name():
+    assert EnvConfig(reward=RewardConfig(instinct_progress="exp")).sim_version == "pounce-sim-1+a75e9f763714"
+    assert EnvConfig(reward=RewardConfig(instinct_progress="linear")).sim_version != "pounce-sim-1+a75e9f763714"
+    loaded = config_lib.load_sections(_EnvFile, None, {"env.reward.instinct_progress": "linear"}).env
+    assert loaded.reward.instinct_progress == "linear"
+    with pytest.raises(config_lib.ConfigError, match="instinct_progress"):
+        config_lib.load_sections(_EnvFile, None, {"env.reward.instinct_progress": "cubic"})
+
+
 def test_random_episode_start_and_whole_episodes():
     env = make_env("flat", num_envs=8, random_episode_start=True, episode_steps=50,
                    spawn_min_separation_m=2.0, spawn_max_separation_m=2.5, collision_termination=True)

@@ -74,6 +74,45 @@ def test_a_gain_only_gate_makes_a_robot_that_turns_its_back_pay_for_a_loss():
         rewards.RewardConfig(head_first_gates="loss")
 
 
+def test_a_linear_instinct_weighs_a_gain_and_a_loss_alike():
+    # Head-first (a = 1 / 1.05) at a gap rate of 1 m/s, lambda 1: "exp" pays the closer
+    # 1 + a (e - 1) and charges the opener only 1 + a (e^-1 - 1); "linear" is 1 + a and 1 - a.
+    linear = rewards.RewardConfig(scale_by_dt=False, instinct_progress="linear")
+    a = 1.0 / 1.05
+    closing = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(-1.0))
+    opening = inputs(lin_vel_body=jnp.array([1.0, 0.0, 0.0]), gap_rate=jnp.array(1.0))
+    assert float(instinct(closing, "predator", CFG)) == pytest.approx(1 + a * (np.e - 1), abs=1e-5)
+    assert float(rewards.role_rewards("predator", closing, linear)[1]["reward/predator/shaping/instinct"]) \
+        == pytest.approx(7.0 * (1 + a), abs=1e-4)
+    assert float(rewards.role_rewards("predator", opening, linear)[1]["reward/predator/shaping/instinct"]) \
+        == pytest.approx(7.0 * (1 - a), abs=1e-4)
+    assert float(rewards.role_rewards("prey", opening, linear)[1]["reward/prey/shaping/instinct"]) \
+        == pytest.approx(7.0 * (1 + a), abs=1e-4)
+    with pytest.raises(ValueError, match="instinct_progress must be one of exp, linear"):
+        rewards.RewardConfig(instinct_progress="quadratic")
+
+
+def test_a_swinging_gap_pays_the_predator_under_eq_15_and_nothing_under_set_n():
+    # One step closing head-first at 2 m/s, one step opening at 2 m/s with its back turned:
+    # the gap ends where it began. Eq. 15, even without its `1 +`, pays the predator for the pair
+    # of steps; set n's game (linear, the gate on the gain only, no baseline, no clip) charges it.
+    closing = inputs(lin_vel_body=jnp.array([2.0, 0.0, 0.0]), gap_rate=jnp.array(-2.0))
+    opening = inputs(lin_vel_body=jnp.array([-2.0, 0.0, 0.0]), gap_rate=jnp.array(2.0))
+    no_baseline = PredatorRewardWeights(instinct_baseline=0.0)
+    eq15 = rewards.RewardConfig(scale_by_dt=False, predator=no_baseline)
+    set_n = rewards.RewardConfig(scale_by_dt=False, predator=no_baseline, head_first_gates="gain",
+                                 instinct_progress="linear", only_positive_rewards=False)
+
+    def dense(cfg):
+        return sum(float(g["shaping"] + g["regularization"])
+                   for g, _ in (rewards.role_rewards("predator", x, cfg) for x in (closing, opening)))
+
+    a = 2.0 / 2.05
+    assert dense(eq15) == pytest.approx(7.0 * a * (np.exp(2.0) - 1), rel=1e-4)  # the turned back pays no loss
+    assert dense(set_n) == pytest.approx(7.0 * (2 * a - 2), abs=1e-4)
+    assert dense(set_n) < 0
+
+
 def test_regularizers_are_penalties():
     x = inputs(
         lin_vel_body=jnp.array([0.0, 0.0, 0.5]), action=jnp.ones(12),

@@ -66,28 +66,26 @@ def head_first_factor(lin_vel_body, eps):
     return jnp.maximum(0.0, vx / (jnp.sqrt(vx * vx + vy * vy) + eps))
 
 
-def instinct(x: RewardInputs, sign: float, w: RoleRewardWeights, eps: float, gates: str = "gain_and_loss",
-             progress_form: str = "exp"):
+def instinct(x: RewardInputs, sign: float, w: RoleRewardWeights, cfg: RewardConfig):
     """eq. 15 (unweighted). sign = -1 for the predator (closing the gap pays), +1 for the prey.
-    `gates` (RewardConfig.head_first_gates): "gain" leaves a loss of the gap unscaled by a.
-    `progress_form` (RewardConfig.instinct_progress): "linear" pays +-lambda d' in place of
-    e^(+-lambda d') - 1, so a gain and a loss of the gap weigh the same."""
+    `cfg.head_first_gates`: "gain" leaves a loss of the gap unscaled by a.
+    `cfg.instinct_progress`: "linear" pays +-lambda d' in place of e^(+-lambda d') - 1, so a gain
+    and a loss of the gap weigh the same."""
     gap_rate = jnp.clip(x.gap_rate, -w.gap_rate_clip_mps, w.gap_rate_clip_mps)  # eq. 13
-    a = head_first_factor(x.lin_vel_body, eps)
+    a = head_first_factor(x.lin_vel_body, cfg.head_first_eps_mps)
     rate = sign * w.instinct_lambda_s_per_m * gap_rate
-    progress = rate if progress_form == "linear" else jnp.exp(rate) - 1.0
-    if gates == "gain":
+    progress = rate if cfg.instinct_progress == "linear" else jnp.exp(rate) - 1.0
+    if cfg.head_first_gates == "gain":
         return w.instinct_baseline + a * jnp.maximum(progress, 0.0) + jnp.minimum(progress, 0.0)
     return w.instinct_baseline + a * progress
 
 
 # Each table: term name -> f(inputs, role weights, config); the weight is the role's field of
 # that name (sim/game_config.py).
-def _instinct_of(sign):
-    return lambda x, w, cfg: instinct(x, sign, w, cfg.head_first_eps_mps, cfg.head_first_gates, cfg.instinct_progress)
-
-
-SHAPING = {"predator": {"instinct": _instinct_of(-1.0)}, "prey": {"instinct": _instinct_of(+1.0)}}
+SHAPING = {
+    "predator": {"instinct": lambda x, w, cfg: instinct(x, -1.0, w, cfg)},
+    "prey": {"instinct": lambda x, w, cfg: instinct(x, +1.0, w, cfg)},
+}
 
 # --- sparse events (eqs. 16-18, Appendix B) -------------------------------------------------
 

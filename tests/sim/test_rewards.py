@@ -31,7 +31,7 @@ CFG = rewards.RewardConfig(scale_by_dt=False)
 
 
 def instinct(x, role, cfg=CFG):
-    return rewards.instinct(x, -1.0 if role == "predator" else 1.0, cfg.weights(role), cfg.head_first_eps_mps)
+    return rewards.instinct(x, -1.0 if role == "predator" else 1.0, cfg.weights(role), cfg)
 
 
 def test_instinct_matches_eq_15():
@@ -92,7 +92,7 @@ def test_a_linear_instinct_weighs_a_gain_and_a_loss_alike():
         rewards.RewardConfig(instinct_progress="quadratic")
 
 
-def test_a_swinging_gap_pays_the_predator_under_eq_15_and_nothing_under_set_n():
+def test_a_swinging_gap_pays_the_predator_under_eq_15_and_charges_it_under_set_n():
     # One step closing head-first at 2 m/s, one step opening at 2 m/s with its back turned:
     # the gap ends where it began. Eq. 15, even without its `1 +`, pays the predator for the pair
     # of steps; set n's game (linear, the gate on the gain only, no baseline, no clip) charges it.

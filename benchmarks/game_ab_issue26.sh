@@ -18,6 +18,8 @@
 #   n            three arms, SEEDS default "0 1": set m's two and `finish_only`, a predator paid
 #                nothing for a swinging gap or for the episode going on (linear instinct, gain
 #                gate, no baseline, no clip);
+#   o            two arms, SEEDS default "0 1": finish_only with a fall that costs what a catch pays,
+#                and finish_only with the predator's baseline back (set n's finish_only fell);
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -194,6 +196,18 @@ set_n=("${set_m[@]}"
        --arm finish_only env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
        env.reward.head_first_gates=gain env.reward.instinct_progress=linear
        env.reward.predator.instinct_baseline=0.0 env.reward.only_positive_rewards=false)
+# Set o (2026-12-25, set n on an H100): `finish_only` made the predator fall in 1024 and 1023 of
+# 1024 whole episodes on both seeds by iteration 190. With no baseline and no clip its every step
+# pays about -0.065 (regularization -0.042, instinct -0.02), ~6.5 over gamma 0.99's horizon, and
+# eq. 16's fall (-10, 0.2 an event) ends that for much less. Two ways to make going on worth more
+# than falling: a fall that costs what a catch pays (`finish_fall`, 500: 10 an event), or the
+# `1 +` baseline back without the clip (`finish_alive`, ~0.14 a step; the swing still nets a loss
+# under the linear instinct). SEEDS default "0 1": four runs.
+finish_game="env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive env.reward.head_first_gates=gain
+             env.reward.instinct_progress=linear env.reward.only_positive_rewards=false"
+# shellcheck disable=SC2206
+set_o=(--arm finish_fall $finish_game env.reward.predator.instinct_baseline=0.0 env.reward.predator.fall=-500.0
+       --arm finish_alive $finish_game env.reward.predator.instinct_baseline=1.0)
 read -ra league_set <<< "${LEAGUE_SET:-}"  # its words, as league_chunk.sh splits them (no globbing)
 league_set_checked() {  # the deploy profile's other sections mean nothing to the fused trainer
   local word
@@ -219,11 +233,12 @@ case $set_name in
   l) arms=("${set_l[@]}") seeds=${seeds:-0} uncapped=() ;;
   m) arms=("${set_m[@]}") seeds=${seeds:-0 1} uncapped=() ;;
   n) arms=("${set_n[@]}") seeds=${seeds:-0 1} uncapped=() ;;
+  o) arms=("${set_o[@]}") seeds=${seeds:-0 1} uncapped=() ;;
   league_baseline) league_set_checked || exit 2; arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, l, m, league_baseline, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, l, m, n, o, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

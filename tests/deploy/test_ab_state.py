@@ -2,6 +2,7 @@
 each run's newest checkpoint pair (and its curves) into parts and unpacks them only whole, and
 benchmarks/game_ab_issue26.sh passes --resume, keeps the named arms and packs the state when asked."""
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -182,7 +183,8 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert argv[argv.index("--catch-incentive-envs") + 1] == "128" and argv[argv.index("--eval-reserve-s") + 1] == "200"
     loaded = {}
     league_set = {"LEAGUE_SET": "env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive"}
-    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "n", "league_baseline", "a", "b",
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "n", "o", "league_baseline", "a",
+                     "b",
                      "league_baseline+"):
         run = bash(script, set_name.rstrip("+"), tmp_path / "out", 300, cwd=ROOT,
                    env={**env, **league_set} if set_name.endswith("+") else env)
@@ -218,6 +220,13 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert (finish.head_first_gates, finish.instinct_progress, finish.only_positive_rewards) == ("gain", "linear", False)
     assert (finish.predator.instinct_baseline, finish.prey.instinct_baseline, finish.predator.catch) == (0.0, 1.0, 500.0)
     assert n["finish_only"].ppo.learning_rate_schedule == "adaptive"
+    o = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("o/")}
+    assert sorted(o) == ["finish_alive", "finish_fall"]
+    for cfg in o.values():  # finish_only's game but for the predator's baseline and fall
+        assert dataclasses.replace(cfg.env.reward, predator=finish.predator) == finish
+        assert cfg.ppo == n["finish_only"].ppo
+    assert (o["finish_fall"].env.reward.predator.fall, o["finish_fall"].env.reward.predator.instinct_baseline) == (-500.0, 0.0)
+    assert (o["finish_alive"].env.reward.predator.fall, o["finish_alive"].env.reward.predator.instinct_baseline) == (-10.0, 1.0)
     i = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("i/")}
     assert sorted(i) == ["capped", "catch_2500_no_baseline", "catch_5000", "sparse_per_event"]
     assert i["catch_5000"].env.reward.predator.catch == 5000.0

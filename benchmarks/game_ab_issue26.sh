@@ -198,7 +198,7 @@ set_n=("${set_m[@]}"
        env.reward.predator.instinct_baseline=0.0 env.reward.only_positive_rewards=false)
 # Set o (2026-12-25, set n on an H100): `finish_only` made the predator fall in 1024 and 1023 of
 # 1024 whole episodes on both seeds by iteration 190. With no baseline and no clip its every step
-# pays about -0.065 (regularization -0.042, instinct -0.02), ~6.5 over gamma 0.99's horizon, and
+# pays about -0.063 (regularization -0.042, instinct -0.022), ~6.3 over gamma 0.99's horizon, and
 # eq. 16's fall (-10, 0.2 an event) ends that for much less. Two ways to make going on worth more
 # than falling: a fall that costs what a catch pays (`finish_fall`, 500: 10 an event), or the
 # `1 +` baseline back without the clip (`finish_alive`, ~0.14 a step; the swing still nets a loss

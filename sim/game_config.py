@@ -219,7 +219,9 @@ class RewardConfig:
     instinct term is worth 7 per second of chase, not 7 per step. Without it returns reach
     ~700 at gamma 0.99 and the value heads spend their capacity on scale."""
     only_positive_rewards: bool = True
-    """Appendix B's non-negative clip, applied to the dense part (sim/rewards.py)."""
+    """Appendix B's non-negative clip, applied to the dense part (sim/rewards.py). With it no step
+    costs anything, so ending the episode by a fall never pays (legged_gym: "avoids early
+    termination problems"); see `instinct_progress` before turning it off."""
     head_first_gates: str = "gain_and_loss"
     """What eq. 14's head-first factor a scales in the instinct term, both roles.
     "gain_and_loss": eq. 15 as the paper writes it, a (e^(+-lambda d') - 1). A robot running
@@ -234,9 +236,11 @@ class RewardConfig:
     chase at 7 catches). "linear": +-lambda d', the same for a gain and a loss: with the gate on
     the gain only (`head_first_gates = "gain"`) a swing then pays nothing, and the pay for closing
     over an episode is bounded by the distance closed (a potential-based shaping, up to the
-    discount). A loss is charged in full only where the dense part may go below zero, so a role
-    that is not to be paid for the episode going on also wants `instinct_baseline = 0` and
-    `only_positive_rewards = false` (benchmarks/game_ab_issue26.sh set n)."""
+    discount). A loss is charged in full only where the dense part may go below zero
+    (`instinct_baseline = 0`, `only_positive_rewards = false`). A role played that way pays for
+    every step (the regularizers), so it also needs a fall that costs more than going on: with
+    eq. 16's -10 the predator of benchmarks/game_ab_issue26.sh set n learned to fall within
+    0.3 s of a reset on average, on both seeds (issue 26; set o prices the fall at the catch)."""
 
     def __post_init__(self):
         if self.head_first_gates not in HEAD_FIRST_GATES:

@@ -192,10 +192,11 @@ set_m=(--arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rat
 # baseline and the non-negative clip pay the predator for the episode going on. `finish_only`
 # takes every one of those away from the predator: the linear instinct, the gate on the gain only,
 # no baseline, no clip (both roles: the clip is one switch). Three arms, SEEDS="0 1": six runs.
-set_n=("${set_m[@]}"
-       --arm finish_only env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
-       env.reward.head_first_gates=gain env.reward.instinct_progress=linear
-       env.reward.predator.instinct_baseline=0.0 env.reward.only_positive_rewards=false)
+# finish_game: finish_only's game but for the predator's baseline (set o varies it and the fall).
+finish_game="env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive env.reward.head_first_gates=gain
+             env.reward.instinct_progress=linear env.reward.only_positive_rewards=false"
+# shellcheck disable=SC2206
+set_n=("${set_m[@]}" --arm finish_only $finish_game env.reward.predator.instinct_baseline=0.0)
 # Set o (2026-12-25, set n on an H100): `finish_only` made the predator fall in 1024 and 1023 of
 # 1024 whole episodes on both seeds by iteration 190. With no baseline and no clip its every step
 # pays about -0.063 (regularization -0.042, instinct -0.022), ~6.3 over gamma 0.99's horizon, and
@@ -203,8 +204,6 @@ set_n=("${set_m[@]}"
 # than falling: a fall that costs what a catch pays (`finish_fall`, 500: 10 an event), or the
 # `1 +` baseline back without the clip (`finish_alive`, ~0.14 a step; the swing still nets a loss
 # under the linear instinct). SEEDS default "0 1": four runs.
-finish_game="env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive env.reward.head_first_gates=gain
-             env.reward.instinct_progress=linear env.reward.only_positive_rewards=false"
 # shellcheck disable=SC2206
 set_o=(--arm finish_fall $finish_game env.reward.predator.instinct_baseline=0.0 env.reward.predator.fall=-500.0
        --arm finish_alive $finish_game env.reward.predator.instinct_baseline=1.0)

@@ -183,9 +183,8 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert argv[argv.index("--catch-incentive-envs") + 1] == "128" and argv[argv.index("--eval-reserve-s") + 1] == "200"
     loaded = {}
     league_set = {"LEAGUE_SET": "env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive"}
-    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "n", "o", "league_baseline", "a",
-                     "b",
-                     "league_baseline+"):
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "n", "o", "league_baseline",
+                     "a", "b", "league_baseline+"):
         run = bash(script, set_name.rstrip("+"), tmp_path / "out", 300, cwd=ROOT,
                    env={**env, **league_set} if set_name.endswith("+") else env)
         assert run.returncode == 0, run.stderr

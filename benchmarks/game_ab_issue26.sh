@@ -20,6 +20,8 @@
 #                gate, no baseline, no clip);
 #   o            two arms, SEEDS default "0 1": finish_only with a fall that costs what a catch pays,
 #                and finish_only with the predator's baseline back (set n's finish_only fell);
+#   p            two arms, SEEDS default "0 1": set o's finish_alive beside the league's game
+#                (catch_500_adaptive), in one call;
 #   a, b         four arms, SEEDS default "0 1": eight runs a call, each with half the card;
 #   all          a's and b's eight arms, SEEDS default 0.
 #   league_baseline  item 5: the same-era fused trainer in the league's game (the gpu profile's
@@ -181,7 +183,8 @@ set_l=(--arm catch_500 env.reward.predator.catch=500.0
 # factor a also scales a loss, so a = 0 (backwards) pays the baseline whatever the gap does. Does
 # gating the gain only (env.reward.head_first_gates = "gain") make both face their way, in the
 # league's own game?
-set_m=(--arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
+catch_500_adaptive=(--arm catch_500_adaptive env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive)
+set_m=("${catch_500_adaptive[@]}"
        --arm gain_gate env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive
        env.reward.head_first_gates=gain)
 # Set n, set m with a third arm (2026-12-25, the catch-500 adaptive league's chunks 6-8): over the
@@ -205,8 +208,17 @@ set_n=("${set_m[@]}" --arm finish_only $finish_game env.reward.predator.instinct
 # `1 +` baseline back without the clip (`finish_alive`, ~0.14 a step; the swing still nets a loss
 # under the linear instinct). SEEDS default "0 1": four runs.
 # shellcheck disable=SC2206
+finish_alive=(--arm finish_alive $finish_game env.reward.predator.instinct_baseline=1.0)
+# shellcheck disable=SC2206
 set_o=(--arm finish_fall $finish_game env.reward.predator.instinct_baseline=0.0 env.reward.predator.fall=-500.0
-       --arm finish_alive $finish_game env.reward.predator.instinct_baseline=1.0)
+       "${finish_alive[@]}")
+# Set p (2026-12-25, set o on an H200, both seeds to iteration 132): both arms kept the predator on
+# its feet. `finish_fall`'s predator then caught 96% of decided episodes; `finish_alive`'s prey won
+# 0.78 (0.76-0.80), both roles at 0.56-0.62 m/s, and its prey ran (0.5-0.9 m/s in both arms; 0.3 in
+# set n's league game). Set o held no control, and in set n the league's game turned to the predator
+# between iterations 100 and 160. Set p runs `finish_alive` beside the league's game on the same
+# seeds in one call, to ~190, then on with RESUME=1 to ~360. SEEDS default "0 1": four runs.
+set_p=("${catch_500_adaptive[@]}" "${finish_alive[@]}")
 read -ra league_set <<< "${LEAGUE_SET:-}"  # its words, as league_chunk.sh splits them (no globbing)
 league_set_checked() {  # the deploy profile's other sections mean nothing to the fused trainer
   local word
@@ -233,11 +245,12 @@ case $set_name in
   m) arms=("${set_m[@]}") seeds=${seeds:-0 1} uncapped=() ;;
   n) arms=("${set_n[@]}") seeds=${seeds:-0 1} uncapped=() ;;
   o) arms=("${set_o[@]}") seeds=${seeds:-0 1} uncapped=() ;;
+  p) arms=("${set_p[@]}") seeds=${seeds:-0 1} uncapped=() ;;
   league_baseline) league_set_checked || exit 2; arms=("${set_league_baseline[@]}") seeds=${seeds:-0} uncapped=() ;;
   a) arms=("${set_a[@]}") seeds=${seeds:-0 1} ;;
   b) arms=("${set_b[@]}") seeds=${seeds:-0 1} ;;
   all) arms=("${set_a[@]}" "${set_b[@]}") seeds=${seeds:-0} ;;
-  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, l, m, n, o, league_baseline, a, b or all" >&2; exit 2 ;;
+  *) echo "set quick, pair, c, d, e, f, g, h, i, j, k, l, m, n, o, p, league_baseline, a, b or all" >&2; exit 2 ;;
 esac
 if [[ -n ${ONLY:-} ]]; then  # keep the named arms only: each --arm with its NAME and overrides
   kept=() keep=0 prev=

@@ -183,8 +183,8 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
     assert argv[argv.index("--catch-incentive-envs") + 1] == "128" and argv[argv.index("--eval-reserve-s") + 1] == "200"
     loaded = {}
     league_set = {"LEAGUE_SET": "env.reward.predator.catch=500.0 ppo.learning_rate_schedule=adaptive"}
-    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "n", "o", "league_baseline",
-                     "a", "b", "league_baseline+"):
+    for set_name in ("quick", "pair", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l", "m", "n", "o", "p",
+                     "league_baseline", "a", "b", "league_baseline+"):
         run = bash(script, set_name.rstrip("+"), tmp_path / "out", 300, cwd=ROOT,
                    env={**env, **league_set} if set_name.endswith("+") else env)
         assert run.returncode == 0, run.stderr
@@ -226,6 +226,8 @@ def test_every_arm_of_every_set_loads_as_the_fused_trainers_config(tmp_path):
         assert cfg.ppo == n["finish_only"].ppo
     assert (o["finish_fall"].env.reward.predator.fall, o["finish_fall"].env.reward.predator.instinct_baseline) == (-500.0, 0.0)
     assert (o["finish_alive"].env.reward.predator.fall, o["finish_alive"].env.reward.predator.instinct_baseline) == (-10.0, 1.0)
+    p = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("p/")}
+    assert p == {"catch_500_adaptive": m["catch_500_adaptive"], "finish_alive": o["finish_alive"]}  # set o with a control
     i = {k.split("/")[1]: v for k, v in loaded.items() if k.startswith("i/")}
     assert sorted(i) == ["capped", "catch_2500_no_baseline", "catch_5000", "sparse_per_event"]
     assert i["catch_5000"].env.reward.predator.catch == 5000.0
